@@ -30,6 +30,7 @@ _LAZY: dict[str, str] = {
     "infer_shape": "learning.shape_inference",
     "ShapeSpace": "learning.shape_space",
     "ShapeSpaceConfig": "learning.shape_space",
+    "SynergySpace": "learning.synergies",
 }
 
 __all__ = sorted(_LAZY)
