@@ -16,6 +16,7 @@ from hardware.errors import DriverNotFoundError
 
 HAND_DRIVERS: dict[str, str] = {
     "sim": "sim_backend.sim_hand:SimHand",
+    "svh-serial": "hardware.svh_serial.driver:SvhSerialHand",
 }
 EXO_DRIVERS: dict[str, str] = {
     "sim": "sim_backend.sim_exo:SimExo",
