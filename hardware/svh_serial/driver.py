@@ -51,7 +51,8 @@ def _t(a) -> tuple[float, ...]:
 @dataclass(frozen=True)
 class SvhSerialConfig:
     """The serial SVH. ``port``: its device (``/dev/ttyUSB0``, a pty, a udev symlink).
-    ``reply_timeout_s``: wait for one reply. ``connect_attempts``: tries of the connect
+    ``reply_timeout_s``: wait for one reply; ``command_retries``: resends of a command whose
+    reply was lost (not in the stream, whose next frame is the retry). ``connect_attempts``: tries of the connect
     sequence. ``stream_hz``: command/feedback round trips per second after homing (0: as
     fast as the link goes, ≈ 1 kHz). ``lost_after_s``: no valid feedback this long and
     ``read`` raises. ``homing_*``: stall timeout, go-to-idle timeout, tries per channel,
@@ -64,6 +65,7 @@ class SvhSerialConfig:
     port: str = "/dev/ttyUSB0"
     baudrate: int = BAUDRATE
     reply_timeout_s: float = 0.05
+    command_retries: int = 3
     connect_attempts: int = 3
     stream_hz: float = 500.0
     lost_after_s: float = 0.2
@@ -171,9 +173,17 @@ class SvhSerialHand(HandDriver):
             return self._pos_ticks.copy(), self._cur_ma.copy(), self._fb_stamp_s
 
     # ------------------------------------------------------------------ commands
-    def send(self, command: int, channel: int = 0, payload: bytes = b"") -> Frame:
-        """One command and its reply (the link serialises every caller)."""
-        return self.link.transact(command, channel, payload)
+    def send(self, command: int, channel: int = 0, payload: bytes = b"", retries: int | None = None) -> Frame:
+        """One command and its reply (the link serialises every caller); a lost reply is
+        retried up to ``command_retries`` times (every command is idempotent)."""
+        retries = self.config.command_retries if retries is None else retries
+        for attempt in range(retries + 1):
+            try:
+                return self.link.transact(command, channel, payload)
+            except ReplyTimeoutError:
+                if attempt == retries:
+                    raise
+                log.warning("SVH on %s: reply to 0x%02X lost, retrying", self.config.port, command)
 
     def set_controller_state(self, state: p.ControllerState) -> None:
         self.send(Cmd.SET_CONTROLLER_STATE, 0, state.pack())
@@ -242,18 +252,19 @@ class SvhSerialHand(HandDriver):
         for attempt in range(1, cfg.connect_attempts + 1):
             self.link.reset_counts()
             answered, frames = 0, 0
-            steps = [lambda: self.disable_all()]
+            frames_of = [(Cmd.SET_CONTROLLER_STATE, 0, p.ControllerState(0x1F, 0x1F, 0, 0, 0, 0).pack())]
             for ch in range(p.N_CHANNELS):
-                steps += [lambda ch=ch: self.send(Cmd.GET_CONTROL_FEEDBACK, ch),
-                          lambda ch=ch: self.send_settings(ch, position=self.params.reset_position(ch)),
-                          lambda ch=ch: self.send_settings(ch, current=self.params.current[ch])]
-            for step in steps:
+                frames_of += [(Cmd.GET_CONTROL_FEEDBACK, ch, b""),
+                              (Cmd.SET_POSITION_SETTINGS, ch, self.params.reset_position(ch).pack()),
+                              (Cmd.SET_CURRENT_SETTINGS, ch, self.params.current[ch].pack())]
+            for command, ch, payload in frames_of:
                 frames += 1
                 try:
-                    step()
+                    self.send(command, ch, payload, retries=0)
                     answered += 1
                 except ReplyTimeoutError:
                     pass
+            self.enable_mask = 0
             if answered == frames:
                 log.info("SVH on %s: connected (attempt %d, %d frames answered)", cfg.port, attempt, answered)
                 return
@@ -310,7 +321,7 @@ class SvhSerialHand(HandDriver):
             with self._lock:
                 targets = self._target_ticks.copy()
             try:
-                self.send(Cmd.SET_CONTROL_COMMAND_ALL, 0, p.pack_targets_all(targets))
+                self.send(Cmd.SET_CONTROL_COMMAND_ALL, 0, p.pack_targets_all(targets), retries=0)
             except ReplyTimeoutError:
                 self.stream_timeouts += 1
             except ConnectionLostError:
@@ -363,7 +374,7 @@ class SvhSerialHand(HandDriver):
 
     def counters(self) -> dict:
         lk = self.link
-        return {"sent": lk.sent, "received": lk.received, "timeouts": lk.timeouts,
+        return {"sent": lk.sent, "received": lk.received, "timeouts": lk.timeouts, "truncated": lk.truncated,
                 "bad_checksum": lk.parser.bad_checksum, "bad_length": lk.parser.bad_length,
                 "skipped_bytes": lk.parser.skipped_bytes, "unexpected": dict(lk.unexpected),
                 "clipped_commands": self.n_clipped_commands}

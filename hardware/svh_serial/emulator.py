@@ -10,7 +10,7 @@ Faults (``inject(kind, count=1)``, applied to the next ``count`` replies):
 ``bad_checksum`` (checksum bytes wrong), ``corrupt`` (a payload byte flipped, checksums
 left), ``bad_length`` (a length field far too long), ``truncate`` (only the first half of
 the frame), ``unknown_address`` (command 0xE), ``out_of_order`` (the reply is held back
-and sent before the next one), ``silent`` (no reply), ``garbage`` (random bytes before
+and sent just before the next one that is not), ``silent`` (no reply), ``garbage`` (random bytes before
 the reply). ``stop_answering()`` / ``resume()``; ``disappear()`` closes the pty (a
 device unplugged).
 """
@@ -120,7 +120,7 @@ class SvhEmulator:
         self.parser = FrameParser()
         self.faults: Counter = Counter()
         self.replies = 0
-        self._held: bytes | None = None
+        self._held = b""
         self._silent = False
         self._rng = np.random.default_rng(seed)
         self._lock = threading.Lock()
@@ -139,7 +139,8 @@ class SvhEmulator:
 
     # ------------------------------------------------------------------ control
     def start(self) -> SvhEmulator:
-        self._thread.start()
+        if not self._thread.is_alive() and not self._stop.is_set():
+            self._thread.start()
         return self
 
     def __enter__(self) -> SvhEmulator:
@@ -227,10 +228,10 @@ class SvhEmulator:
         if wait_s > 0:
             time.sleep(wait_s)
         if kind == "out_of_order":
-            self._held = bytes(out)
+            self._held += bytes(out)
             return
-        if self._held is not None:
-            out, self._held = bytearray(self._held) + out, None
+        if self._held:
+            out, self._held = bytearray(self._held) + out, b""
         try:
             os.write(self._master, bytes(out))
             self.replies += 1

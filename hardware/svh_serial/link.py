@@ -8,7 +8,9 @@ previous one, so frames never interleave and the hand is never flooded.
 The reader thread parses every byte that arrives (``FrameParser``): a frame with a bad
 checksum or length is counted and dropped; a valid frame that is not the awaited reply (a
 late reply, one out of order, an unknown address) is counted in ``unexpected`` and
-dropped. The awaited reply goes to ``on_reply`` (in the reader thread) before
+dropped. A frame left unfinished when the next request goes out (a truncated reply) is
+counted in ``truncated`` and discarded, so it cannot swallow the next reply. The awaited
+reply goes to ``on_reply`` (in the reader thread) before
 ``transact`` returns it. A closed or vanished port ends the reader and makes every later
 call raise ``ConnectionLostError``.
 """
@@ -49,7 +51,9 @@ class SerialLink:
         self.sent = 0
         self.received = 0
         self.timeouts = 0
-        self.unexpected: Counter = Counter()  # reason -> count
+        self.truncated = 0
+        #: Dropped valid frames by reason: late, address, index (out of order), payload.
+        self.unexpected: Counter = Counter()
         self.lost_reason: str | None = None
         self._serial: serial.Serial | None = None
         self._tx_lock = threading.Lock()
@@ -58,6 +62,7 @@ class SerialLink:
         self._reply: Frame | None = None
         self._last_tx_s = 0.0
         self._stop = threading.Event()
+        self._resync = threading.Event()
         self._reader: threading.Thread | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -108,6 +113,8 @@ class SerialLink:
             wait_s = self._last_tx_s + self.tx_gap_s - time.perf_counter()
             if wait_s > 0:
                 time.sleep(wait_s)
+            if self.parser.in_frame:  # a truncated frame: its rest never comes, start afresh
+                self._resync.set()
             index = self.index.next()
             frame = encode_frame(index, address, payload)
             with self._cv:
@@ -159,6 +166,11 @@ class SerialLink:
                 if not self._stop.is_set():
                     self._lose(f"port closed or device gone: {exc}")
                 return
+            if self._resync.is_set():
+                self._resync.clear()
+                if self.parser.in_frame:
+                    self.truncated += 1
+                    self.parser.reset()
             if data:
                 for frame in self.parser.feed(data):
                     self._on_frame(frame)
@@ -167,20 +179,20 @@ class SerialLink:
         with self._cv:
             awaited = self._awaited
         if awaited is None:
-            self._unexpected("no request outstanding", frame)
+            self._unexpected("late", "no request outstanding", frame)
             return
         index, address = awaited
         if frame.address != address:
-            self._unexpected("address mismatch", frame)
+            self._unexpected("address", f"address mismatch (awaited 0x{address:02X})", frame)
             return
         if self.match_index and frame.index != index:
-            self._unexpected("index mismatch (out of order)", frame)
+            self._unexpected("index", f"index mismatch, out of order (awaited {index})", frame)
             return
         if self.on_reply is not None:
             try:
                 self.on_reply(frame)
             except HardwareError as exc:  # an undecodable reply: counted, never parsed into state
-                self._unexpected(f"bad payload: {exc}", frame)
+                self._unexpected("payload", f"bad payload: {exc}", frame)
                 return
         with self._cv:
             if self._awaited == awaited:
@@ -188,7 +200,7 @@ class SerialLink:
                 self.received += 1
                 self._cv.notify_all()
 
-    def _unexpected(self, reason: str, frame: Frame) -> None:
-        self.unexpected[reason.split(":")[0]] += 1
+    def _unexpected(self, key: str, reason: str, frame: Frame) -> None:
+        self.unexpected[key] += 1
         log.warning("SVH on %s: dropped a frame (index %d, address 0x%02X): %s", self.port, frame.index,
                     frame.address, reason)
