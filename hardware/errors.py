@@ -35,3 +35,7 @@ class LinkageClosureError(KinematicsError, ValueError):
 
 class KinematicsConfigError(KinematicsError, ValueError):
     """A kinematics config is malformed (unknown key, wrong type, bad value)."""
+
+
+class DeviceFaultError(HardwareError):
+    """The device reports a fault of its own (over-current, over-temperature, …)."""

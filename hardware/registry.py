@@ -20,6 +20,7 @@ HAND_DRIVERS: dict[str, str] = {
 }
 EXO_DRIVERS: dict[str, str] = {
     "sim": "sim_backend.sim_exo:SimExo",
+    "uhex-can": "hardware.uhex_can.driver:UHexCanExo",
 }
 
 
