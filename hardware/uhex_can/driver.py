@@ -228,8 +228,8 @@ class UHexCanExo(ExoDriver):
             self.device_state = int(v["State"])
             if self.device_state == codec.FAULTED and self.fault is None:
                 self._latch_fault(0, 0)
-        elif name == codec.FAULT:
-            if v["FaultCode"] != 0:
+        elif name == codec.FAULT:  # names the fault a FAULT heartbeat may have latched first
+            if v["FaultCode"] != 0 and (self.fault is None or self.fault[0] == 0):
                 self._latch_fault(int(v["FaultCode"]), int(v["FaultActuators"]))
         elif fid in self._state_ids:
             self._on_state_frame(name, v, now_s)
@@ -248,6 +248,8 @@ class UHexCanExo(ExoDriver):
         if self.fault is None:
             return "none"
         code, act = self.fault
+        if code == 0:
+            return "FAULT state (no fault frame yet)"
         names = [uhex.ACTUATOR_NAMES[i] for i in range(uhex.N_ACTUATORS) if act >> i & 1]
         return f"{codec.FAULT_NAMES.get(code, code)} on {', '.join(names) or 'the device'}"
 

@@ -2,7 +2,8 @@
 
 ``UHexEmulator(plant, interface, channel, ...)``: ``plant`` is an ``ExoDriver`` that is
 also a ``SimulatedDevice`` (e.g. ``sim_backend.SimExo`` worn by a virtual operator). A
-thread runs the device at ``physics_dt_s`` on the wall clock (never bursting to catch up):
+thread runs the device at ``physics_dt_s`` on the wall clock (at most ``MAX_STEPS``
+steps at once when it falls behind):
 
 - reads ``UHEX_ENABLE`` (enable, clear fault) and ``UHEX_TORQUE_CMD`` (CRC checked, bad
   frames counted in ``rejects``); torques apply only while ENABLED and for at most
@@ -36,6 +37,8 @@ from hardware.uhex_can.driver import open_bus
 
 log = logging.getLogger(__name__)
 
+#: Most physics steps per turn of the loop (10 ms); beyond, simulated time falls behind.
+MAX_STEPS = 10
 FAULTS = ("bad_crc", "corrupt", "truncated", "unknown_id", "out_of_order")
 
 
@@ -51,8 +54,7 @@ class UHexEmulator:
             plant.home()
         self.bus = open_bus(interface, channel, bitrate, udp_port)
         self.physics_dt_s, self.command_timeout_s = physics_dt_s, command_timeout_s
-        self.state_every = max(1, round(1.0 / (state_hz * physics_dt_s)))
-        self.heartbeat_every = max(1, round(1.0 / (heartbeat_hz * physics_dt_s)))
+        self.state_period_s, self.heartbeat_period_s = 1.0 / state_hz, 1.0 / heartbeat_hz
         self._kt = np.asarray(torque_constant_nm_per_a, float)
         self.state = codec.DISABLED
         self.fault = (0, 0)
@@ -116,23 +118,30 @@ class UHexEmulator:
 
     # ------------------------------------------------------------------ loop
     def _run(self) -> None:
-        next_s, k = time.perf_counter(), 0
+        """Physics steps, state and heartbeat on wall-clock deadlines; when the machine is
+        too slow the physics takes at most ``MAX_STEPS`` steps per turn (time stretches)."""
+        now = time.perf_counter()
+        t_sim, t_state, t_hb = now, now, now
         while not self._stop.is_set():
             self._receive()
             self._apply_torque(time.perf_counter())
-            self.plant.advance(self.physics_dt_s)
-            k += 1
+            now = time.perf_counter()
+            n = min(int((now - t_sim) / self.physics_dt_s), MAX_STEPS)
+            if n > 0:
+                self.plant.advance(n * self.physics_dt_s)
+            t_sim = max(t_sim + n * self.physics_dt_s, now - MAX_STEPS * self.physics_dt_s)
             if not self._silent:
-                if k % self.state_every == 0:
+                if now >= t_state:
                     self._send_state()
-                if k % self.heartbeat_every == 0:
+                if now >= t_hb:
                     self._send_heartbeat()
-            next_s += self.physics_dt_s
-            now_s = time.perf_counter()
-            if next_s - now_s > 0:
-                time.sleep(next_s - now_s)
-            elif now_s - next_s > 0.05:  # far behind (machine load): skip, never burst
-                next_s = now_s
+            if now >= t_state:
+                t_state = max(t_state + self.state_period_s, now)
+            if now >= t_hb:
+                t_hb = max(t_hb + self.heartbeat_period_s, now)
+            wait = min(t_sim + self.physics_dt_s, t_state, t_hb) - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
 
     def _receive(self) -> None:
         while True:
@@ -203,7 +212,7 @@ class UHexEmulator:
         elif kind == "unknown_id":
             msgs.insert(0, can.Message(arbitration_id=0x1FF, data=bytes(8), is_extended_id=False))
         elif kind == "out_of_order":
-            self._held = msgs
+            self._held += msgs
             return
         if self._held:
             msgs, self._held = msgs + self._held, []
@@ -211,13 +220,13 @@ class UHexEmulator:
             self._send(m)
 
     def _send_heartbeat(self) -> None:
-        self._hb = (self._hb + 1) % 256
-        self._send(self._frame(codec.HEARTBEAT, {"State": self.state, "Counter": self._hb,
-                                                 "CommandTimeouts": self.command_timeouts % 65536}))
         if self.state == codec.FAULTED:
             code, act = self.fault
             self._send(self._frame(codec.FAULT, {"FaultCode": code, "FaultActuators": act,
                                                  "FaultCount": self.fault_count % 65536}))
+        self._hb = (self._hb + 1) % 256
+        self._send(self._frame(codec.HEARTBEAT, {"State": self.state, "Counter": self._hb,
+                                                 "CommandTimeouts": self.command_timeouts % 65536}))
 
     def _send(self, msg: can.Message) -> None:
         try:
