@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 
 from hardware import svh  # noqa: E402
 from hardware.clock import WallClock  # noqa: E402
-from teleop import codec, topics  # noqa: E402
+from teleop.bus import codec, topics  # noqa: E402
 from teleop.bus import BusConfig, ZenohBus  # noqa: E402
 from teleop.rate import RateLimiter  # noqa: E402
 

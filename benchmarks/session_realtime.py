@@ -26,7 +26,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--object", default="glass")
     args = ap.parse_args(argv)
     from recordings.reader import Recording
-    from teleop import topics
+    from teleop.bus import topics
 
     import os
 

@@ -15,8 +15,8 @@ import sys
 from exograsp import __version__
 
 COMMAND_MODULES: tuple[str, ...] = (
-    "teleop.node_cli",
-    "teleop.teleop_cli",
+    "exograsp.node_cli",
+    "exograsp.teleop_cli",
     "exograsp.session_cli",
     "recordings.cli",
     "sim_backend.cli",

@@ -11,7 +11,7 @@ it. When the operator has no stored calibration, the virtual operator performs t
 calibration routine first (see docs/session.md).
 
 This is the app layer: it may import every package (``teleop`` must not import
-``recordings``), so the recorder is injected into ``teleop.session`` / ``teleop.lockstep``.
+``recordings``), so the recorder is injected into ``exograsp.session`` / ``exograsp.lockstep``.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 
 from exograsp import sim_scenario
 from exograsp.sim_scenario import sim_damping_caps, sim_hand_factory, virtual_calibration  # noqa: F401 (re-exported)
-from teleop import node_cli
+from exograsp import node_cli
 from teleop.errors import TeleopError
 
 
@@ -94,7 +94,7 @@ def _seed_hooks(args):
 def session_config_from_args(args):
     from dataclasses import replace
 
-    from teleop.session import SessionConfig
+    from exograsp.session import SessionConfig
     from teleop.teleop_node import with_overrides
 
     config = SessionConfig.from_toml(args.config) if args.config else SessionConfig()
@@ -134,7 +134,7 @@ def run_session(args) -> int:
 
 def lockstep_session(config, **kwargs):
     """A ``LockstepSession`` with the simulation's parts injected (``sim_scenario``)."""
-    from teleop.lockstep import LockstepSession
+    from exograsp.lockstep import LockstepSession
 
     config = sim_scenario.resolve(config)
     return LockstepSession(config, **{**sim_scenario.lockstep_parts(config), **kwargs})
@@ -198,7 +198,7 @@ def realtime_session(config, out_dir: Path, record: bool = True, **kwargs):
     """A ``RealtimeSession`` with the simulation's parts injected (``sim_scenario``) and
     ``exograsp record`` as recorder."""
     from recordings.recorder import new_session_id
-    from teleop.session import RealtimeSession
+    from exograsp.session import RealtimeSession
 
     config = sim_scenario.resolve(config)
     kwargs = {**sim_scenario.realtime_parts(config), **kwargs}

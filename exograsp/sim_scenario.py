@@ -10,8 +10,8 @@ a device is the simulation's.
 - the passivity damping is capped per port from the operator's inertias (``sim_damping_caps``).
 
 ``resolve(config)`` fills the config's simulated choices; ``lockstep_parts`` /
-``realtime_parts`` are the factories for ``teleop.lockstep.LockstepSession`` /
-``teleop.session.RealtimeSession``. Heavy imports happen inside the functions.
+``realtime_parts`` are the factories for ``exograsp.lockstep.LockstepSession`` /
+``exograsp.session.RealtimeSession``. Heavy imports happen inside the functions.
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ def approach_node_hooks(object_name: str, approach_s: float):
     """``NodeHooks`` of ``node hand --grasp-approach``: the SimHand is built with its wrist
     above ``object_name`` and ``WristApproach`` lowers it from 0.2 s after the start."""
     from sim_backend.objects import make_object
-    from teleop.node_cli import NodeHooks
+    from exograsp.node_cli import NodeHooks
 
     obj, approach = make_object(object_name), []
 
@@ -114,7 +114,7 @@ def approach_node_hooks(object_name: str, approach_s: float):
 def seeded_exo_hooks(program: str, seed: int):
     """``NodeHooks`` of ``node exo --program P --seed N``: the SimExo gets
     ``seeded_operator(P, N)`` instead of the program name."""
-    from teleop.node_cli import NodeHooks
+    from exograsp.node_cli import NodeHooks
 
     def driver_kwargs(kwargs, clock):
         return {**{k: v for k, v in kwargs.items() if k != "program"}, "operator": seeded_operator(program, seed)}
@@ -240,7 +240,7 @@ def virtual_calibration(config):
     from teleop.bus import LocalBus
     from teleop.nodes import ExoNode, ExoNodeConfig
     from teleop.runner import run_lockstep
-    from teleop.session import CalibrationCollector
+    from teleop.operator_calibration import CalibrationCollector
 
     clock, bus = SimClock(), LocalBus()
     operator = VirtualOperator(program=None)

@@ -59,7 +59,7 @@ class ExportFilter:
 
 def rows_of(rec: Recording, flt: ExportFilter = ExportFilter()) -> tuple[list[dict], dict[str, list[str]]]:
     """The rows of one recording and the joint names of each list column."""
-    from teleop import codec, topics
+    from teleop.bus import codec, topics
 
     for needed in (topics.HAND_JOINT_STATES, topics.HAND_CHANNEL_STATES):
         if needed not in rec.channels:

@@ -32,7 +32,7 @@ class KeyEvents:
     (change it with ``set_label``); ``clock.now_s()`` stamps every event."""
 
     def __init__(self, bus, clock, label: str = "", first_episode: int = 0) -> None:
-        from teleop import codec, topics
+        from teleop.bus import codec, topics
 
         self._codec = codec
         self._publisher = bus.publisher(topics.EVENTS)

@@ -182,11 +182,11 @@ class Recording:
     def messages(
         self, topics: Sequence[str] | None = None, progress: str | None = None
     ) -> Iterator[tuple[RawMessage, object]]:
-        """``(raw, decoded message)`` pairs, decoded with ``teleop.codec``; ``progress``: the
+        """``(raw, decoded message)`` pairs, decoded with ``teleop.bus.codec``; ``progress``: the
         description of a tqdm bar (None: no bar)."""
         from tqdm import tqdm
 
-        from teleop import codec
+        from teleop.bus import codec
 
         counts = self.message_counts
         total = sum(counts.values()) if not topics else sum(counts.get(t, 0) for t in topics)
@@ -202,7 +202,7 @@ class Recording:
     def latest(self, topic: str, t_ns: int, window_ns: int = 1_000_000_000):
         """``(log_time_ns, decoded message)`` of the newest message on ``topic`` received in
         ``[t_ns - window_ns, t_ns]``; None when there is none (or ``topic`` was not recorded)."""
-        from teleop import codec
+        from teleop.bus import codec
 
         if topic not in self.channels:
             return None
@@ -222,7 +222,7 @@ class Recording:
     def joint_state_series(self, topics: Sequence[str], progress: str | None = None) -> dict[str, JointStateSeries]:
         """``joint_states`` of several topics in one pass over the file (absent topics skipped);
         ``progress`` as in ``messages``."""
-        from teleop.codec import stamp_seconds
+        from teleop.bus.codec import stamp_seconds
 
         wanted = [t for t in topics if t in self.channels]
         acc: dict[str, dict] = {t: {"names": None, "t": [], "stamp": [], "position": [], "velocity": [],
@@ -251,7 +251,7 @@ class Recording:
 
     def pose_series(self, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(log_time_ns (N,), pos_m (N, 3), quat_wxyz (N, 4))`` of a PoseStamped topic."""
-        from teleop import codec
+        from teleop.bus import codec
 
         t, pos, quat = [], [], []
         for raw, msg in self.messages([topic]) if topic in self.channels else ():
@@ -264,7 +264,7 @@ class Recording:
     def events(self, topic: str | None = None) -> list[dict]:
         """Session events (JSON objects) with ``log_time_ns`` added; malformed ones skipped
         with ``"kind": "invalid"`` so they stay visible."""
-        from teleop import topics as bus_topics
+        from teleop.bus import topics as bus_topics
 
         topic = topic or bus_topics.EVENTS
         if topic not in self.channels:

@@ -44,10 +44,10 @@ class RecorderConfig:
     chunk_size_bytes: a chunk closes when this much (uncompressed) is buffered (256 KiB).
     flush_period_s: a chunk also closes at least this often (0.25 s): the kill -9 loss bound.
     queue_size: messages the callback may queue ahead of the writer before it drops (200 000).
-    validate: decode every payload with ``teleop.codec`` and reject malformed ones (True),
+    validate: decode every payload with ``teleop.bus.codec`` and reject malformed ones (True),
         so the file stays readable by every MCAP/ROS 2 tool.
     fsync: also fsync at each flush (survives power loss, not only process death).
-    extra_topics: key → msg_type for topics outside ``teleop.topics.TOPICS``.
+    extra_topics: key → msg_type for topics outside ``teleop.bus.topics.TOPICS``.
     """
 
     key_expr: str = "exograsp/**"
@@ -162,7 +162,7 @@ class Recorder:
         session_id: str | None = None,
         force: bool = False,
     ) -> None:
-        from teleop import codec, topics
+        from teleop.bus import codec, topics
 
         clock = WallClock() if clock is None else clock
         self.config = config or RecorderConfig()
@@ -267,7 +267,7 @@ class Recorder:
     def _write(self, key: str, payload: bytes, t_ns: int) -> None:
         msg_type = self._types.get(key)
         if msg_type is None:
-            self._reject(key, "unknown topic (not in teleop.topics.TOPICS nor RecorderConfig.extra_topics)")
+            self._reject(key, "unknown topic (not in teleop.bus.topics.TOPICS nor RecorderConfig.extra_topics)")
             return
         if self.config.validate:
             try:

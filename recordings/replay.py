@@ -135,7 +135,7 @@ def _object_shape(rr, params: dict):
 def log_recording(rec: Recording, stream, progress: bool = False) -> dict:
     """Log everything of ``rec`` to the Rerun ``stream``; returns a summary of what was logged."""
     import rerun as rr
-    from teleop import topics as T
+    from teleop.bus import topics as T
 
     plots = {
         T.HAND_JOINT_STATES: [("position", "plots/hand/q_rad"), ("effort", "plots/hand/tau_nm")],

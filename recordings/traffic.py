@@ -1,8 +1,8 @@
 """Session-shaped bus traffic for benchmarks, tests and demos of the recorder.
 
 ``SessionTraffic.step()`` publishes, at ``clock.now_s()``, every exograsp topic a teleop
-session carries, each at its rate from ``teleop.topics`` (states 200 Hz, commands and
-monitoring 100 Hz, status 10 Hz), encoded with ``teleop.codec`` and stamped with the
+session carries, each at its rate from ``teleop.bus.topics`` (states 200 Hz, commands and
+monitoring 100 Hz, status 10 Hz), encoded with ``teleop.bus.codec`` and stamped with the
 clock. Values are smooth known functions of time (``joint_values``), so a reader can check
 exactly what was recorded. It is a load generator, not a simulation: for physics run the
 real nodes (``teleop.nodes``).
@@ -26,7 +26,7 @@ class SessionTraffic:
     ``rate_scale`` multiplies every topic's rate (load tests); ticks run at 200 Hz × scale."""
 
     def __init__(self, bus, clock, rate_scale: float = 1.0) -> None:
-        from teleop import codec, topics
+        from teleop.bus import codec, topics
 
         self._codec, self._topics = codec, topics
         self.clock = clock

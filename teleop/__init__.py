@@ -1,5 +1,7 @@
-"""The bilateral controller as pure pieces (mapping, force reflection, passivity,
-null-space), the Zenoh bus and message codec, the nodes and session orchestration."""
+"""The bilateral controller as pure laws (calibration, mapping, filter, force reflection,
+passivity, null-space), the nodes that wire them to the bus, and the bus contract
+(``teleop.bus``: topics, codec, Zenoh and local buses). Sessions (orchestration of the
+nodes, real time and lockstep) live in the app layer ``exograsp``."""
 
 import importlib as _importlib
 
@@ -7,13 +9,13 @@ import importlib as _importlib
 #: does not pull in Zenoh or rosbags: name -> module.
 _LAZY: dict[str, str] = {
     # bus, codec, timing, nodes
-    "BusConfig": "teleop.bus",
-    "LocalBus": "teleop.bus",
-    "ZenohBus": "teleop.bus",
-    "add_bus_arguments": "teleop.bus",
-    "bus_config_from_args": "teleop.bus",
-    "TOPICS": "teleop.topics",
-    "TopicSpec": "teleop.topics",
+    "BusConfig": "teleop.bus.transport",
+    "LocalBus": "teleop.bus.transport",
+    "ZenohBus": "teleop.bus.transport",
+    "add_bus_arguments": "teleop.bus.transport",
+    "bus_config_from_args": "teleop.bus.transport",
+    "TOPICS": "teleop.bus.topics",
+    "TopicSpec": "teleop.bus.topics",
     "RateLimiter": "teleop.rate",
     "Watchdog": "teleop.watchdog",
     "HandNode": "teleop.nodes",
@@ -26,10 +28,9 @@ _LAZY: dict[str, str] = {
     "TeleopNode": "teleop.teleop_node",
     "TeleopNodeConfig": "teleop.teleop_node",
     "TeleopLaws": "teleop.teleop_node",
-    "SessionConfig": "teleop.session",
-    "PassivityPort": "teleop.session",
-    "RealtimeSession": "teleop.session",
-    "LockstepSession": "teleop.lockstep",
+    "PassivityPort": "teleop.nodes.ports",
+    "OperatorEvents": "teleop.nodes.ports",
+    "CalibrationCollector": "teleop.operator_calibration",
     # control laws (pure numpy)
     "Calibration": "teleop.calibration",
     "CalibrationRecorder": "teleop.calibration",
@@ -54,7 +55,13 @@ _LAZY: dict[str, str] = {
 }
 
 
+#: Modules that moved into ``teleop.bus`` (``from teleop import codec`` keeps working).
+_MOVED = {"codec": "teleop.bus.codec", "topics": "teleop.bus.topics"}
+
+
 def __getattr__(name: str):
+    if name in _MOVED:
+        return _importlib.import_module(_MOVED[name])
     if name in _LAZY:
         return getattr(_importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'teleop' has no attribute {name!r}")

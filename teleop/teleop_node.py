@@ -43,7 +43,7 @@ from hardware.clock import Clock
 from hardware.config import dataclass_kwargs, read_toml_table
 from hardware.errors import HardwareError
 from hardware.uhex_kinematics import UHexKinematics
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from teleop.errors import TeleopConfigError, TeleopError
 from teleop.nodes.node import JointCommandInbox, JointStatePublisher, Node
 
@@ -122,7 +122,7 @@ class TeleopLaws:
     @classmethod
     def default(cls, calibration=None, mapping_config=None, *, calibration_path=None, feedback_gain: float = 1.0,
                 actuator_limit_nm=None, reflection_config=None) -> "TeleopLaws":
-        """Laws for a calibration (or the file written by ``teleop.session.save_calibration``;
+        """Laws for a calibration (or the file written by ``teleop.operator_calibration.save_calibration``;
         neither: ``Calibration.nominal()``, logged). ``feedback_gain`` scales every
         per-finger reflection gain (before the law's saturation)."""
         from teleop.calibration import Calibration

@@ -1,4 +1,4 @@
-"""teleop.bus and teleop.topics: LocalBus semantics, real Zenoh peers on loopback with
+"""teleop.bus and teleop.bus.topics: LocalBus semantics, real Zenoh peers on loopback with
 scouting off, per-topic QoS, callback faults contained, CLI endpoint arguments."""
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hardware import svh, uhex
-from teleop import codec, topics
-from teleop.bus import BusConfig, LocalBus, ZenohBus, _keyexpr_matches, add_bus_arguments, bus_config_from_args
+from teleop.bus import codec, topics
+from teleop.bus import BusConfig, LocalBus, ZenohBus, add_bus_arguments, bus_config_from_args
+from teleop.bus.transport import _keyexpr_matches
 from teleop.errors import BusError
 
 

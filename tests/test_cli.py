@@ -1,5 +1,5 @@
 """The ``exograsp`` command line: every command's ``--help``, clear errors for bad drivers
-and options, and the public extension hooks of ``exograsp node`` (``teleop.node_cli``)
+and options, and the public extension hooks of ``exograsp node`` (``exograsp.node_cli``)
 with the real SimExo on a loopback Zenoh bus."""
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ import pytest
 
 from exograsp.cli import build_parser, main
 from hardware import uhex
-from teleop import codec, node_cli, topics
+from exograsp import node_cli
+from teleop.bus import codec, topics
 
 
 def _free_endpoint() -> str:
@@ -167,7 +168,7 @@ def test_device_node_hooks_build_and_run_the_real_sim_exo(capsys):
 
 
 def test_two_port_controllers_are_refused(capsys):
-    parser = build_parser()  # teleop.teleop_cli already gives node exo the passivity port
+    parser = build_parser()  # exograsp.teleop_cli already gives node exo the passivity port
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))  # the root's (test only)
     node_cli.register(sub).device("exo").add_hooks(
         lambda args: node_cli.NodeHooks(port_controller=lambda bus, clock, config: _CountingPort()))

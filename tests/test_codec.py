@@ -1,4 +1,4 @@
-"""teleop.codec: CDR round trips, schema text checked with mcap_ros2's independent decoder,
+"""teleop.bus.codec: CDR round trips, schema text checked with mcap_ros2's independent decoder,
 malformed payloads rejected with a clear CodecError and counted."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap_ros2._dynamic import generate_dynamic
 
-from teleop import codec
+from teleop.bus import codec
 from teleop.errors import CodecError, TeleopError
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)

@@ -18,7 +18,7 @@ from recordings.episodes import Episode, build_episodes, read_edits, sidecar_pat
 from recordings.errors import RecordingError
 from recordings.keys import KeyEvents, read_keys
 from recordings.reader import Recording
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from teleop.bus import LocalBus
 from tests.test_recorder import record_lockstep
 

@@ -13,7 +13,7 @@ from recordings.errors import OutputExistsError, RecordingError
 from recordings.export import COLUMNS, ExportFilter, export
 from recordings.reader import Recording
 from recordings.traffic import joint_values
-from teleop import topics
+from teleop.bus import topics
 from tests.test_recorder import META, record_lockstep
 
 # tick i is at i * 5 ms: episode 0 (success, marks at 1.0 s and 1.2 s), episode 1 discarded,
@@ -103,7 +103,7 @@ def test_export_of_a_simulated_hand_session_matches_the_physics(tmp_path):
     from recordings.recorder import Recorder
     from sim_backend.sim_hand import SimHand
     from sim_backend.svh_model import urdf_path
-    from teleop import codec
+    from teleop.bus import codec
     from teleop.bus import LocalBus
     from teleop.nodes.hand_node import HandNode
     from teleop.runner import run_lockstep

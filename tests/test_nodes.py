@@ -13,7 +13,7 @@ from hardware import svh, uhex
 from hardware.clock import SimClock
 from hardware.driver import DriverState, ExoDriver, HandDriver, SimulatedDevice
 from hardware.types import Applied, ExoState, HandState, check_exo_torques, check_hand_targets
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from teleop.bus import LocalBus
 from teleop.errors import TeleopError
 from teleop.nodes import ExoNode, ExoNodeConfig, HandNode, HandNodeConfig
@@ -461,7 +461,7 @@ def test_sim_hand_node_process_publishes_obeys_and_survives_bad_commands():
 def test_exo_and_hand_node_processes_share_the_bus():
     endpoint = _free_endpoint()
     hand = _start_node("hand", "--driver", "sim", "--listen", endpoint)
-    # --no-passivity (teleop.teleop_cli): the port passes the commanded torque through unchanged.
+    # --no-passivity (exograsp.teleop_cli): the port passes the commanded torque through unchanged.
     exo = _start_node("exo", "--driver", "sim", "--connect", endpoint, "--no-passivity")
     listener = _Listener([endpoint])
     try:
@@ -525,7 +525,7 @@ class ConfigurableExoTestDouble(ExoTestDouble):
 def test_driver_options_go_to_the_constructor_or_its_config():
     import argparse
 
-    from teleop.node_cli import driver_kwargs
+    from exograsp.node_cli import driver_kwargs
 
     clock = SimClock()
     args = argparse.Namespace(driver="double", option=["seed=3", "gain=0.5"], program="wave")

@@ -20,7 +20,7 @@ from recordings.keys import KeyEvents
 from recordings.reader import Recording
 from recordings.recorder import Recorder, RecorderConfig, header_stamp_ns
 from recordings.traffic import SessionTraffic, joint_values, run_traffic
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from teleop.bus import BusConfig, LocalBus, ZenohBus
 
 BIN = Path(sys.executable).parent

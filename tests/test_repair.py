@@ -22,7 +22,7 @@ from recordings.reader import Recording
 from recordings.recorder import RecorderConfig
 from recordings.repair import repair
 from recordings.traffic import SessionTraffic, run_traffic
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from teleop.bus import BusConfig, ZenohBus
 from tests.test_recorder import BIN, assert_rerun_check_ok, record_lockstep, rerun_cli, start_record_process
 

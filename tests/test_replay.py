@@ -12,7 +12,7 @@ from recordings.errors import RecordingError
 from recordings.reader import Recording
 from recordings.replay import replay
 from sim_backend.svh_model import urdf_path
-from teleop import topics
+from teleop.bus import topics
 from tests.test_recorder import record_lockstep, rerun_cli
 
 

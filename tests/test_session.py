@@ -1,5 +1,5 @@
 """Process-level sessions: recorder, hand, exo and teleop nodes as separate processes on
-loopback Zenoh (``teleop.session.RealtimeSession``), and the ``exograsp session`` command."""
+loopback Zenoh (``exograsp.session.RealtimeSession``), and the ``exograsp session`` command."""
 
 from __future__ import annotations
 
@@ -14,8 +14,9 @@ import time
 import numpy as np
 import pytest
 
-from teleop import topics
-from teleop.session import SessionConfig, save_calibration
+from teleop.bus import topics
+from exograsp.session import SessionConfig
+from teleop.operator_calibration import save_calibration
 
 from exograsp.session_cli import realtime_session, virtual_calibration
 

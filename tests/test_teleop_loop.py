@@ -1,5 +1,5 @@
 """The closed teleoperation loop in lockstep: SimExo + virtual operator, MuJoCo SVH, the
-teleop node and the passivity port, on one SimClock and LocalBus (``teleop.lockstep``)."""
+teleop node and the passivity port, on one SimClock and LocalBus (``exograsp.lockstep``)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from hardware import svh, uhex
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from teleop.calibration import Calibration
 from teleop.runner import run_lockstep
-from teleop.session import SessionConfig, load_calibration
+from exograsp.session import SessionConfig
+from teleop.operator_calibration import load_calibration
 
 from exograsp.session_cli import lockstep_session
 

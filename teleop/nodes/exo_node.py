@@ -30,7 +30,7 @@ from hardware.clock import Clock
 from hardware.driver import DriverState, ExoDriver
 from hardware.types import ExoCommand
 
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from teleop.errors import TeleopError
 from teleop.nodes.node import Bus, DeviceNode, JointCommandInbox, JointStatePublisher, config_from_toml
 

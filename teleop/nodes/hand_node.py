@@ -26,7 +26,7 @@ from hardware.clock import Clock
 from hardware.driver import HandDriver
 from hardware.types import HandCommand
 
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from teleop.nodes.node import Bus, DeviceNode, JointCommandInbox, JointStatePublisher, config_from_toml
 
 log = logging.getLogger(__name__)

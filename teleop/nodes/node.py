@@ -16,7 +16,7 @@ from hardware import config as hardware_config
 from hardware.clock import Clock
 from hardware.driver import Driver, DriverState, SimulatedDevice
 
-from teleop import codec
+from teleop.bus import codec
 from teleop.bus import LocalBus, ZenohBus
 from teleop.errors import TeleopConfigError
 from teleop.rate import whole_multiple

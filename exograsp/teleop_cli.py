@@ -4,9 +4,9 @@
     exograsp node exo --driver sim --program grasp          # passivity on at 1 kHz
     exograsp node exo --driver sim --no-passivity           # observe the port energy only
 
-This module extends the ``node`` group of ``teleop.node_cli`` through its public hooks
+This module extends the ``node`` group of ``exograsp.node_cli`` through its public hooks
 (``NodeGroup.add_node_command``, ``DeviceCommand.add_hooks``): it adds the ``teleop``
-kind and gives ``node exo`` the passivity controller (``teleop.session.PassivityPort``) as
+kind and gives ``node exo`` the passivity controller (``teleop.nodes.ports.PassivityPort``) as
 its ``port_controller``, plus forwarding of the virtual operator's session events to
 EVENTS. SIGINT/SIGTERM stop a node cleanly; it then prints its counters and loop
 statistics as one JSON line.
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import logging
 
-from teleop import node_cli
+from exograsp import node_cli
 
 log = logging.getLogger("exograsp.node")
 
@@ -28,7 +28,7 @@ def register(subparsers) -> None:
         description="Run the bilateral teleop node: EXO_JOINT_STATES + HAND_CHANNEL_STATES in, "
                     "HAND_COMMANDS, EXO_MOTOR_COMMANDS, FEEDBACK, RENDERING, STATUS out (see docs/session.md).")
     exo = group.device("exo")
-    g = exo.parser.add_argument_group("passivity (teleop.teleop_cli)")
+    g = exo.parser.add_argument_group("passivity (exograsp.teleop_cli)")
     g.add_argument("--no-passivity", action="store_true",
                    help="no damping at the actuator ports (the energy is still observed and published)")
     g.add_argument("--passivity-publish-hz", type=float, default=100.0, help="PASSIVITY rate [Hz] (100)")
@@ -80,7 +80,7 @@ def passivity_hooks(args) -> node_cli.NodeHooks:
     its summary, and the virtual operator's events forwarded to EVENTS."""
     from hardware.uhex_kinematics import UHexKinematics
 
-    from teleop.session import OperatorEvents, PassivityPort
+    from teleop.nodes.ports import OperatorEvents, PassivityPort
 
     caps = tuple(float(x) for x in args.passivity_max_damping.split(",") if x.strip())
 

@@ -1,5 +1,5 @@
-"""A teleoperation session: its settings, the passivity port at the exo motors, and the
-real-time orchestration of the node processes.
+"""A teleoperation session: its settings and the real-time orchestration of the node
+processes.
 
 Real time (``run_realtime_session``)::
 
@@ -8,8 +8,8 @@ Real time (``run_realtime_session``)::
     exograsp node exo    │  --connect/--listen endpoints); this process watches STATUS,
     exograsp node teleop ┘  PASSIVITY and EVENTS and prints one status line
 
-The recorder is not imported here (``teleop`` may not import ``recordings``): the caller
-passes the command that starts it (``recorder_cmd``), see ``exograsp.session_cli``.
+The caller passes the command that starts the recorder (``recorder_argv``), see
+``exograsp.session_cli``.
 """
 
 from __future__ import annotations
@@ -29,12 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from hardware import uhex
-from hardware.clock import Clock
 from hardware.config import dataclass_kwargs, read_toml_table
-from teleop import codec, topics
-from teleop.errors import CalibrationError, TeleopConfigError, TeleopError
-from teleop.nodes.node import JointStatePublisher, every_n_cycles
-from teleop.passivity import PassivityConfig, PassivityController
+from teleop.bus import codec, topics
+from teleop.errors import TeleopConfigError, TeleopError
+from teleop.operator_calibration import CalibrationCollector, load_calibration, save_calibration
 from teleop.teleop_node import TeleopNodeConfig
 
 log = logging.getLogger(__name__)
@@ -120,153 +118,6 @@ class SessionConfig:
     def with_teleop(self, **overrides) -> "SessionConfig":
         return replace(self, teleop=replace(self.teleop, **overrides))
 
-
-# --------------------------------------------------------------------------- passivity port
-class PassivityPort:
-    """``ExoNode.port_controller``: the passivity controller on the 5 actuator ports, plus
-    its PASSIVITY stream (position = observed energy [J], velocity = port velocity
-    [rad/s], effort = injected damping alpha [N m s/rad]) every ``publish_every`` calls.
-
-    ``min_energy_j`` (5,) is the lowest observed energy of each port so far, ``reduced_steps``
-    (5,) how many steps force reduction scaled each port's command (``PassivityConfig``).
-    """
-
-    def __init__(self, controller: PassivityController, bus=None, clock: Clock | None = None,
-                 publish_every: int = 10) -> None:
-        self.controller = controller
-        self.clock = clock
-        self.publish_every = max(1, int(publish_every))
-        self._pub = JointStatePublisher(bus, topics.PASSIVITY, uhex.ACTUATOR_FULL_NAMES) if bus is not None else None
-        self.calls = 0
-        self.min_energy_j = np.zeros(controller.n_ports)
-        self.max_alpha = np.zeros(controller.n_ports)
-        self.reduced_steps = np.zeros(controller.n_ports, dtype=int)
-
-    @classmethod
-    def build(cls, bus, clock: Clock, *, rate_hz: float, publish_hz: float, enabled: bool, actuator_limit_nm,
-              max_damping_nm_s_rad=()) -> "PassivityPort":
-        """A port for an exo node at ``rate_hz`` publishing at ``publish_hz``; the actuator
-        limits are the passivity controller's saturation; ``max_damping_nm_s_rad``: one cap
-        or one per port (empty: the ``PassivityConfig`` default)."""
-        caps = tuple(float(x) for x in np.atleast_1d(max_damping_nm_s_rad))
-        extra = {"max_damping_nm_s_rad": caps if len(caps) > 1 else caps[0]} if caps else {}
-        pc = PassivityConfig(enabled=enabled, torque_limit_nm=tuple(float(x) for x in actuator_limit_nm), **extra)
-        every = every_n_cycles(rate_hz, publish_hz, "passivity port")
-        return cls(PassivityController(1.0 / rate_hz, uhex.N_ACTUATORS, pc), bus, clock, every)
-
-    def summary(self) -> dict:
-        c = self.controller
-        return {"enabled": c.config.enabled, "calls": self.calls,
-                "min_energy_mj": [round(float(e) * 1e3, 4) for e in self.min_energy_j],
-                "energy_mj": [round(float(e) * 1e3, 4) for e in c.energy_j],
-                "dissipated_mj": [round(float(e) * 1e3, 4) for e in c.dissipated_j],
-                "max_alpha_nm_s_rad": [round(float(a), 5) for a in self.max_alpha],
-                "reduced_steps": [int(n) for n in self.reduced_steps]}
-
-    def filter(self, motor_velocity_rad_s, torque_nm, dt_s: float) -> np.ndarray:
-        tau_nm = self.controller.filter(motor_velocity_rad_s, torque_nm, dt_s)
-        c = self.controller
-        np.minimum(self.min_energy_j, c.energy_j, out=self.min_energy_j)
-        np.maximum(self.max_alpha, c.alpha, out=self.max_alpha)
-        self.reduced_steps += c.reduced
-        if self._pub is not None and self.calls % self.publish_every == 0:
-            self._pub.put(max(self.clock.now_s(), 0.0), position=c.energy_j, velocity=c.velocity_rad_s,
-                          effort=c.alpha)
-        self.calls += 1
-        return tau_nm
-
-
-# --------------------------------------------------------------------------- operator events
-class OperatorEvents:
-    """Forwards the virtual operator's session events (``pop_events()``) to EVENTS, with
-    ``stamp_s`` on the node's clock and ``source: "operator"``."""
-
-    def __init__(self, operator, bus, clock: Clock) -> None:
-        self.operator, self.clock = operator, clock
-        self._pub = bus.publisher(topics.EVENTS)
-        self.published: list[dict] = []
-
-    @classmethod
-    def for_driver(cls, driver, bus, clock: Clock) -> "OperatorEvents | None":
-        operator = getattr(driver, "operator", None)
-        if operator is None or not hasattr(operator, "pop_events"):
-            return None
-        return cls(operator, bus, clock)
-
-    def poll(self) -> None:
-        for event in self.operator.pop_events():
-            event = {"stamp_s": round(self.clock.now_s(), 6), "source": "operator", **event}
-            self.published.append(event)
-            self._pub.put(codec.json_payload(event, default=float))
-
-
-# --------------------------------------------------------------------------- calibration
-class CalibrationCollector:
-    """Runs the guided routine (``teleop.calibration.ROUTINE``) on EXO_JOINT_STATES of a
-    bus: ``start()``, then ``done()`` once the routine's time has passed, then
-    ``result(operator)`` → ``(Calibration, MappingConfig)`` with the thumb mapping fitted."""
-
-    def __init__(self, bus, clock: Clock) -> None:
-        from teleop.calibration import CalibrationRecorder, GuidedCalibration
-
-        self.clock = clock
-        self.recorder = CalibrationRecorder()
-        self.guide = GuidedCalibration(self.recorder)
-        self.samples = 0
-        #: Samples that could not be used (undecodable, wrong size, NaN), per topic.
-        self.rejects = codec.RejectCounter(logging.getLogger("teleop.session.calibration"))
-        self._started = False
-        self._sub = bus.subscribe(topics.EXO_JOINT_STATES, self._on_message)
-
-    def start(self) -> None:
-        self.guide.start(self.clock.now_s())
-        self._started = True
-
-    @property
-    def duration_s(self) -> float:
-        return sum(s.duration_s for s in self.recorder.routine)
-
-    def _on_message(self, key: str, payload: bytes) -> None:
-        if not self._started:
-            return
-        try:  # a bad sample is counted and logged; it does not stop the routine
-            js = codec.joint_state_arrays(codec.decode(codec.JOINT_STATE, payload))
-            if js.position.shape != (uhex.N_JOINTS,):
-                raise CalibrationError(f"{key}: expected {uhex.N_JOINTS} positions, got {js.position.size}")
-            self.guide.update(self.clock.now_s(), js.position)
-        except (codec.CodecError, CalibrationError) as exc:
-            self.rejects.reject(key, str(exc))
-            return
-        self.samples += 1
-
-    def done(self) -> bool:
-        return self._started and self.guide.done(self.clock.now_s())
-
-    def result(self, operator: str):
-        from teleop.mapping import MappingConfig, fit_thumb_coefficients, thumb_fit_data
-
-        self._sub.close()
-        calibration = self.recorder.calibration(operator)
-        q, y, w = thumb_fit_data(self.recorder, calibration)
-        fit = fit_thumb_coefficients(q, y, calibration, weights=w)
-        return calibration, fit.apply_to(MappingConfig())
-
-
-def save_calibration(path: Path, calibration, mapping_config) -> Path:
-    """One per-operator TOML: the ``[calibration]`` ranges and the fitted ``[mapping]``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(calibration.to_toml() + "\n" + mapping_config.to_toml())
-    return path
-
-
-def load_calibration(path: Path):
-    """``(Calibration, MappingConfig)`` from a file written by ``save_calibration`` (a file
-    without a ``[mapping]`` table gets the default mapping)."""
-    from teleop.calibration import Calibration
-    from teleop.mapping import MappingConfig
-
-    return Calibration.load(path), MappingConfig.from_toml(path)
 
 
 def load_or_calibrate(config: SessionConfig, calibrate):

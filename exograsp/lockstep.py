@@ -29,13 +29,14 @@ import numpy as np
 from hardware.clock import SimClock
 from hardware.registry import open_exo_driver, open_hand_driver
 from hardware.uhex_kinematics import UHexKinematics
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from teleop.bus import LocalBus
 from teleop.calibration import Calibration
 from teleop.mapping import MappingConfig
 from teleop.nodes import ExoNode, ExoNodeConfig, HandNode, HandNodeConfig
 from teleop.runner import run_lockstep, schedule
-from teleop.session import OperatorEvents, PassivityPort, SessionConfig, load_or_calibrate, session_metadata
+from exograsp.session import SessionConfig, load_or_calibrate, session_metadata
+from teleop.nodes.ports import OperatorEvents, PassivityPort
 from teleop.teleop_node import TeleopLaws, TeleopNode
 
 log = logging.getLogger(__name__)

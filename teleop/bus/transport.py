@@ -3,7 +3,7 @@
 Both have one interface, so nodes never know which one they run on::
 
     with ZenohBus(BusConfig(listen=("tcp/127.0.0.1:7447",))) as bus:
-        pub = bus.publisher(topics.HAND_COMMANDS)     # QoS from teleop.topics
+        pub = bus.publisher(topics.HAND_COMMANDS)     # QoS from teleop.bus.topics
         pub.put(codec.encode(codec.JOINT_STATE, msg))
         bus.subscribe("exograsp/hand/**", lambda key, payload: ...)
 
@@ -27,8 +27,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from hardware.config import read_toml_table
-from teleop import topics
-from teleop.codec import RejectCounter
+from teleop.bus import topics
+from teleop.bus.codec import RejectCounter
 from teleop.errors import BusError
 
 log = logging.getLogger(__name__)

@@ -75,7 +75,7 @@ def decode(msg_type: str, data: bytes):
         raise CodecError(
             f"{msg_type!r} payload of {len(data)} bytes does not start with a CDR encapsulation "
             f"header (00 00 or 00 01), it starts with {data[:4].hex() or 'nothing'}: "
-            "publish bytes from teleop.codec.encode or another ROS 2 CDR serialiser"
+            "publish bytes from teleop.bus.codec.encode or another ROS 2 CDR serialiser"
         )
     try:
         return _STORE.deserialize_cdr(data, msg_type)

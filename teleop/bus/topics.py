@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 from hardware import svh, uhex
 
-from teleop.codec import JOINT_STATE, POSE_STAMPED, STRING
+from teleop.bus.codec import JOINT_STATE, POSE_STAMPED, STRING
 from teleop.errors import BusError
 
 EXO_JOINT_STATES = "exograsp/exo/joint_states"
