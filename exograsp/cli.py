@@ -18,6 +18,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "exograsp.node_cli",
     "exograsp.teleop_cli",
     "exograsp.session_cli",
+    "exograsp.emulate_cli",
+    "exograsp.devices_cli",
     "recordings.cli",
     "sim_backend.cli",
     "learning.cli",

@@ -33,7 +33,7 @@ def _bus_args() -> dict:
 
 
 def _config(bus: dict, **kw) -> UHexCanConfig:
-    return UHexCanConfig(interface="udp_multicast", state_hz=200, heartbeat_timeout_s=0.4,
+    return UHexCanConfig(interface="udp_multicast", heartbeat_timeout_s=0.4,
                          state_timeout_s=0.4, connect_timeout_s=2.0, **bus, **kw)
 
 
@@ -172,3 +172,28 @@ def test_the_emulator_rejects_a_torque_command_with_a_bad_crc(pair):
     drv.bus.send(can.Message(arbitration_id=fid, data=data[:7] + bytes([data[7] ^ 0x55]), is_extended_id=False))
     assert _wait_for(lambda: emu.rejects["crc"] == 1)
     assert not np.allclose(emu.torque_nm, 0.3)
+
+
+def test_joint_velocities_follow_a_moving_operator():
+    bus = _bus_args()
+    with UHexEmulator(SimExo(program="power_sphere"), state_hz=200, **bus) as emu:
+        drv = UHexCanExo(_config(bus))
+        drv.connect()
+        drv.home()
+        try:
+            assert drv.state_hz == 200.0  # from the heartbeat
+            q, v, t = [], [], []
+            t_end = time.perf_counter() + 1.5
+            while time.perf_counter() < t_end:
+                s = drv.read()
+                q.append(s.joint_position_rad), v.append(s.joint_velocity_rad_s), t.append(s.stamp_s)
+                drv.write(ExoCommand(motor_torque_nm=np.zeros(5)))
+                time.sleep(0.005)
+            q, v = np.array(q), np.array(v)
+            moved = np.ptp(q, axis=0) > 0.1
+            assert moved.sum() >= 4  # the program closes the fingers
+            # Against an independent estimate: the angles' change over the run vs the integral of velocities.
+            integral = np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(t)[:, None], axis=0)
+            np.testing.assert_allclose(integral[moved], (q[-1] - q[0])[moved], atol=0.15)
+        finally:
+            drv.disconnect()

@@ -14,7 +14,7 @@ heartbeat latches ``fault`` and the driver at once sends zero torque.
 read()/write() raise ``ConnectionLostError`` when the heartbeat or the state is older than
 its timeout or the bus is down, and ``DeviceFaultError`` while the device is faulted
 (write() sends zero torque first). Joint velocities are the filtered differences of the
-joint angles over the samples' spacing (``Sample`` steps / ``state_hz``); motor torque is
+joint angles over the samples' spacing (``Sample`` steps / the heartbeat's ``StateRate``); motor torque is
 ``torque_constant_nm_per_a * current``.
 """
 
@@ -46,8 +46,8 @@ RANGE_MARGIN_RAD = 0.35
 class UHexCanConfig:
     """``interface``/``channel``/``bitrate``: the python-can bus (``socketcan`` ``can0`` at
     1 Mbit/s; ``udp_multicast`` with a multicast group as channel for emulators).
-    ``udp_port``: udp_multicast's UDP port (0: python-can's default). ``state_hz``: the
-    device's state rate. ``heartbeat_timeout_s`` / ``state_timeout_s``: older means lost.
+    ``udp_port``: udp_multicast's UDP port (0: python-can's default).
+    ``heartbeat_timeout_s`` / ``state_timeout_s``: older means lost.
     ``connect_timeout_s``: wait for the first heartbeat and for ENABLED.
     ``actuator_limit_nm``: torque clip per actuator (≤ 0.511, the DBC's range).
     ``torque_constant_nm_per_a``: actuator torque per motor current.
@@ -57,7 +57,6 @@ class UHexCanConfig:
     channel: str = "can0"
     bitrate: int = 1_000_000
     udp_port: int = 0
-    state_hz: float = 500.0
     heartbeat_timeout_s: float = 0.1
     state_timeout_s: float = 0.05
     connect_timeout_s: float = 2.0
@@ -70,8 +69,6 @@ class UHexCanConfig:
         if lim.shape != (uhex.N_ACTUATORS,) or np.any(lim <= 0) or np.any(lim > 0.511):
             raise HardwareError(f"actuator_limit_nm: expected 5 limits in (0, 0.511] N m (the DBC's range), "
                                 f"got {self.actuator_limit_nm}")
-        if self.state_hz <= 0:
-            raise HardwareError(f"state_hz must be > 0, got {self.state_hz}")
 
 
 def open_bus(interface: str, channel: str, bitrate: int, udp_port: int = 0) -> can.BusABC:
@@ -110,6 +107,7 @@ class UHexCanExo(ExoDriver):
         self.fault: tuple[int, int] | None = None  # (code, actuator bitmask)
         self.command_timeouts = 0
         self.samples = 0
+        self.state_hz: float | None = None  # the device's sample rate, from its heartbeat
         self.lost_reason: str | None = None
         self._lock = threading.Lock()
         self._pending: dict[int, dict[str, dict]] = {}
@@ -225,6 +223,7 @@ class UHexCanExo(ExoDriver):
                 self.rejects["heartbeat_gap"] += 1
             self._hb_counter, self._heartbeat_s = v["Counter"], now_s
             self.command_timeouts = v["CommandTimeouts"]
+            self.state_hz = float(v["StateRate"]) or None
             self.device_state = int(v["State"])
             if self.device_state == codec.FAULTED and self.fault is None:
                 self._latch_fault(0, 0)
@@ -275,8 +274,8 @@ class UHexCanExo(ExoDriver):
             raise codec.FrameError("range", f"sample {sample}: joints {np.flatnonzero(bad).tolist()} outside the "
                                             f"worn range ({q[bad].round(3).tolist()} rad)")
         motor = np.array([[frames[f]["Position"], frames[f]["Velocity"], frames[f]["Current"]] for f in codec.MOTOR_FRAMES])
-        if self._q_prev is not None and self._last_sample is not None:
-            dt_s = ((sample - self._last_sample) % 256) / self.config.state_hz
+        if self._q_prev is not None and self._last_sample is not None and self.state_hz:
+            dt_s = ((sample - self._last_sample) % 256) / self.state_hz
             alpha = dt_s / (self.config.velocity_filter_s + dt_s)
             self._qd = self._qd + alpha * ((q - self._q_prev) / dt_s - self._qd)
         self._q_prev, self._last_sample = q, sample

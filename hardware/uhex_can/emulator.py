@@ -226,7 +226,8 @@ class UHexEmulator:
                                                  "FaultCount": self.fault_count % 65536}))
         self._hb = (self._hb + 1) % 256
         self._send(self._frame(codec.HEARTBEAT, {"State": self.state, "Counter": self._hb,
-                                                 "CommandTimeouts": self.command_timeouts % 65536}))
+                                                 "CommandTimeouts": self.command_timeouts % 65536,
+                                                 "StateRate": int(round(1.0 / self.state_period_s))}))
 
     def _send(self, msg: can.Message) -> None:
         try:
