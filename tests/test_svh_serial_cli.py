@@ -1,0 +1,51 @@
+"""``exograsp emulate svh`` and ``exograsp node hand --driver svh-serial --port`` as real processes."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import pytest
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+
+
+def _free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _exograsp(*args, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "exograsp", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ}, **kw)
+
+
+def test_the_hand_node_runs_on_the_serial_driver_against_the_emulator(tmp_path):
+    link = tmp_path / "svh"
+    emu = _exograsp("emulate", "svh", "--link", str(link), "--speed-gain", "100", "--duration", "60")
+    try:
+        assert emu.stdout.readline().strip() == str(link)
+        assert os.path.realpath(link).startswith("/dev/pts/")
+        node = subprocess.run([sys.executable, "-m", "exograsp", "node", "hand", "--driver", "svh-serial",
+                               "--port", str(link), "--duration", "2", "--listen", _free_endpoint()],
+                              capture_output=True, text=True, timeout=90)
+        assert node.returncode == 0, node.stderr[-2000:]
+        summary = json.loads(node.stdout.strip().splitlines()[-1])
+        assert summary["event"] == "stopped" and summary["driver"] == "svh-serial", summary
+        assert summary["counters"]["cycles"] > 500 and summary["counters"]["published"] > 100, summary
+    finally:
+        emu.terminate()
+        out, err = emu.communicate(timeout=20)
+    stats = json.loads(out.strip().splitlines()[-1])
+    assert stats["stopped"] == "svh" and stats["commands"]["SET_CONTROL_COMMAND_ALL"] > 100, stats
+    assert stats["rejected"] == {} and not link.exists()
+
+
+def test_port_needs_the_serial_driver(capsys):
+    from exograsp.cli import main
+
+    assert main(["node", "hand", "--driver", "sim", "--port", "/dev/null", "--duration", "0.1",
+                 "--listen", _free_endpoint()]) == 2
+    assert "--port needs --driver svh-serial, got --driver sim" in capsys.readouterr().err

@@ -1,0 +1,57 @@
+"""``exograsp emulate uhex`` and ``exograsp node exo --driver uhex-can --can-*`` as real
+processes on python-can's udp_multicast bus (a group and port of this test only)."""
+
+import json
+import os
+import random
+import socket
+import subprocess
+import sys
+
+import pytest
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+
+
+def _free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _can_flags() -> list[str]:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        port = s.getsockname()[1]
+    group = f"239.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}"
+    return ["--can-interface", "udp_multicast", "--can-channel", group, "--can-udp-port", str(port)]
+
+
+def test_the_exo_node_runs_on_the_can_driver_against_the_emulator():
+    can = _can_flags()
+    emu = subprocess.Popen([sys.executable, "-m", "exograsp", "emulate", "uhex", *can, "--program", "power_sphere",
+                            "--state-hz", "200", "--duration", "60"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ})
+    try:
+        assert emu.stdout.readline().split() == ["udp_multicast", can[3]]
+        node = subprocess.run([sys.executable, "-m", "exograsp", "node", "exo", "--driver", "uhex-can", *can,
+                               "--option", "state_timeout_s=0.5", "--option", "heartbeat_timeout_s=0.5",  # a loaded CI machine
+                               "--duration", "2", "--listen", _free_endpoint()],
+                              capture_output=True, text=True, timeout=90)
+        assert node.returncode == 0, node.stderr[-2000:]
+        summary = json.loads(node.stdout.strip().splitlines()[-1])
+        assert summary["event"] == "stopped" and summary["driver"] == "uhex-can", summary
+        assert summary["counters"]["cycles"] > 500 and summary["counters"]["published"] > 100, summary
+    finally:
+        emu.terminate()
+        out, err = emu.communicate(timeout=20)
+    stats = json.loads(out.strip().splitlines()[-1])
+    assert stats["stopped"] == "uhex" and stats["commands"] > 500 and stats["rejects"] == {}, stats
+
+
+def test_can_options_need_the_can_driver(capsys):
+    from exograsp.cli import main
+
+    assert main(["node", "exo", "--driver", "sim", "--can-channel", "can1", "--duration", "0.1",
+                 "--listen", _free_endpoint()]) == 2
+    assert "--can-channel need --driver uhex-can, got --driver sim" in capsys.readouterr().err
