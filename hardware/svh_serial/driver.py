@@ -68,7 +68,7 @@ class SvhSerialConfig:
     command_retries: int = 3
     connect_attempts: int = 3
     stream_hz: float = 500.0
-    lost_after_s: float = 0.2
+    lost_after_s: float = 0.5
     homing_stall_timeout_s: float = 10.0
     homing_idle_timeout_s: float = 10.0
     homing_tries: int = 3
@@ -280,7 +280,7 @@ class SvhSerialHand(HandDriver):
         )
 
     def _do_home(self) -> None:
-        self._stop_stream()
+        self.stop_stream()
         homing = SvhHoming(self)
         self.tick_map = homing.run()
         for ch in range(p.N_CHANNELS):
@@ -290,10 +290,10 @@ class SvhSerialHand(HandDriver):
             self._fb_stamp_s = None
             self._v_rad_s[:] = 0.0
         self.send(Cmd.SET_CONTROL_COMMAND_ALL, 0, p.pack_targets_all(self.tick_map.idle_ticks))
-        self._start_stream()
+        self.start_stream()
 
     def _do_disconnect(self) -> None:
-        self._stop_stream()
+        self.stop_stream()
         try:
             if self.link.lost_reason is None:
                 self.disable_all()
@@ -303,12 +303,16 @@ class SvhSerialHand(HandDriver):
             self.link.close()
 
     # ------------------------------------------------------------------ stream
-    def _start_stream(self) -> None:
+    def start_stream(self) -> None:
+        """Start the command/feedback stream (``home`` does); a no-op when it runs."""
+        if self._stream is not None:
+            return
         self._stream_stop.clear()
         self._stream = threading.Thread(target=self._stream_loop, name="svh-stream", daemon=True)
         self._stream.start()
 
-    def _stop_stream(self) -> None:
+    def stop_stream(self) -> None:
+        """Stop the stream (the hand holds its last target; ``read`` goes stale)."""
         self._stream_stop.set()
         if self._stream is not None:
             self._stream.join(timeout=2.0)

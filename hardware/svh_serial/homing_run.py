@@ -20,6 +20,7 @@ import numpy as np
 
 from hardware.errors import HardwareError
 from hardware.svh_serial.homing import RESET_ORDER, TickMap
+from hardware.svh_serial.link import ReplyTimeoutError
 from hardware.svh_serial.protocol import N_CHANNELS
 
 log = logging.getLogger(__name__)
@@ -46,7 +47,7 @@ class SvhHoming:
                 try:
                     self.stop_ticks[ch] = self.home_channel(ch)
                     break
-                except HomingError as exc:
+                except (HomingError, ReplyTimeoutError) as exc:  # a reply lost even after retries: try again
                     errors.append(str(exc))
                     log.warning("SVH homing channel %d, try %d: %s", ch, attempt, exc)
             else:

@@ -202,5 +202,7 @@ class SerialLink:
 
     def _unexpected(self, key: str, reason: str, frame: Frame) -> None:
         self.unexpected[key] += 1
-        log.warning("SVH on %s: dropped a frame (index %d, address 0x%02X): %s", self.port, frame.index,
-                    frame.address, reason)
+        n = self.unexpected[key]
+        if n in (1, 10, 100) or n % 1000 == 0:  # counted always, logged sparsely
+            log.warning("SVH on %s: dropped a frame (index %d, address 0x%02X): %s (%s: %d so far)", self.port,
+                        frame.index, frame.address, reason, key, n)
