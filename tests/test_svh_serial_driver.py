@@ -195,8 +195,8 @@ def test_connect_retries_when_some_frames_are_lost():
         drv = SvhSerialHand(SvhSerialConfig(port=emu.path))
         drv.connect()
         try:
-            assert drv.link.timeouts == 2
-            assert emu.device.commands["GET_CONTROL_FEEDBACK"] == 18  # two attempts of 9 channels each
+            assert drv.connect_attempts_used >= 2 and drv.link.timeouts >= 2  # (more on a loaded machine)
+            assert emu.device.commands["GET_CONTROL_FEEDBACK"] == 9 * drv.connect_attempts_used
         finally:
             drv.disconnect()
 

@@ -61,3 +61,14 @@ def test_bad_frames_are_rejected_with_their_reason(mutate, reason):
     with pytest.raises(codec.FrameError) as info:
         codec.decode(*mutate(fid, data))
     assert info.value.reason == reason
+
+
+def test_docs_list_every_dbc_signal_with_its_scale_offset_and_unit():
+    from pathlib import Path
+
+    rows = [line.split("|")[1:-1] for line in (Path(__file__).parents[1] / "docs" / "devices.md").read_text().splitlines()
+            if line.startswith("| UHEX_")]
+    documented = {(r[0].strip(), r[3].strip()): (float(r[6]), float(r[7]), r[9].strip()) for r in rows}
+    expected = {(m.name, s.name): (s.scale, s.offset, s.unit or "–")
+                for m in codec.database().messages for s in m.signals}
+    assert documented == expected

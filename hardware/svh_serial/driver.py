@@ -106,6 +106,7 @@ class SvhSerialHand(HandDriver):
         self.firmware: p.FirmwareInfo | None = None
         self.tick_map: TickMap | None = None
         self.enable_mask = 0
+        self.connect_attempts_used = 0
         self.n_clipped_commands = 0
         self.stream_timeouts = 0
         self._kt = np.asarray(cfg.torque_constant_nm_per_a, float)
@@ -250,6 +251,7 @@ class SvhSerialHand(HandDriver):
     def _connect_sequence(self) -> None:
         cfg = self.config
         for attempt in range(1, cfg.connect_attempts + 1):
+            self.connect_attempts_used = attempt
             self.link.reset_counts()
             answered, frames = 0, 0
             frames_of = [(Cmd.SET_CONTROLLER_STATE, 0, p.ControllerState(0x1F, 0x1F, 0, 0, 0, 0).pack())]
