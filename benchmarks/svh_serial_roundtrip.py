@@ -8,7 +8,8 @@ hand: 72 bytes at 921600 baud). Measured in this process, with the real driver:
 
 1. ``SET_CONTROL_COMMAND_ALL`` round trips back to back (``send``): rate and latency
    percentiles. Target: >= 500 per second (the link's ceiling is ~1.2 kHz).
-2. The stream thread as fast as the link goes (``stream_hz=0``): replies per second.
+2. The stream thread as fast as the link goes (``stream_hz=0``), with 1, 2
+   and 4 (the default) frames in flight: round trips (replies) per second.
 3. A ``HandNode`` on an in-process bus at 1 kHz (wall clock) with the default 500 Hz
    stream: durations of ``driver.read()``/``driver.write()`` and of whole node steps. The
    loop is not blocked by serial I/O when those stay far below one frame time (0.78 ms):
@@ -55,15 +56,17 @@ def roundtrips(drv: SvhSerialHand, seconds: float) -> None:
           f"max {max(lat) * 1e3:.2f} ms", flush=True)
 
 
-def stream_rate(port: str, seconds: float) -> None:
-    drv = SvhSerialHand(SvhSerialConfig(port=port, stream_hz=0.0, lost_after_s=2.0))
+def stream_rate(port: str, seconds: float, window: int) -> None:
+    drv = SvhSerialHand(SvhSerialConfig(port=port, stream_hz=0.0, stream_window=window, lost_after_s=2.0))
     drv.connect()
     drv.home()
     try:
         n0, t0 = drv.link.received, time.perf_counter()
         time.sleep(seconds)
         rate = (drv.link.received - n0) / (time.perf_counter() - t0)
-        print(f"2. stream thread, as fast as the link goes: {rate:.0f} replies/s; counters {drv.counters()}", flush=True)
+        c = drv.counters()
+        print(f"2. stream thread as fast as the link goes, window {window}: {rate:.0f} command/feedback round trips/s "
+              f"(target >= 500); timeouts {c['timeouts']}, dropped {c['unexpected']}", flush=True)
     finally:
         drv.disconnect()
 
@@ -105,7 +108,7 @@ def node_loop(drv: SvhSerialHand, seconds: float) -> None:
           f"(one frame): {np.mean(np.array(step_s) > 0.78e-3) * 100:.2f} %", flush=True)
     print(f"   loop: {stats.cycles} cycles, mean period {stats.mean_period_s * 1e3:.3f} ms, overruns {stats.overruns}, "
           f"p99 jitter {stats.p99_jitter_s * 1e3:.2f} ms; stream {drv.link.received} replies, "
-          f"{drv.stream_timeouts} timeouts", flush=True)
+          f"{drv.link.timeouts} timeouts", flush=True)
     drv.read = read
 
 
@@ -124,7 +127,8 @@ def main() -> None:
             node_loop(drv, args.seconds)
         finally:
             drv.disconnect()
-        stream_rate(port, args.seconds)
+        for window in (1, 2, 4):
+            stream_rate(port, args.seconds, window)
     finally:
         emu.terminate()
         emu.wait(timeout=10)

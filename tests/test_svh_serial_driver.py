@@ -118,23 +118,24 @@ def test_velocity_estimate_follows_the_motion(homed):
     assert np.abs(drv.read().channel_velocity_rad_s).max() < 0.05
 
 
-@pytest.mark.parametrize("kind, counter", [
-    ("bad_checksum", "bad_checksum"), ("corrupt", "bad_checksum"), ("bad_length", "bad_length"),
-    ("truncate", "truncated"), ("unknown_address", "address"), ("out_of_order", "index"),
-    ("silent", "timeouts"), ("garbage", "skipped_bytes"),
+def _dropped(c: dict, *keys: str) -> int:
+    return sum(c[k] if k in c else c["unexpected"].get(k, 0) for k in keys)
+
+
+# A truncated reply is discarded after a silence, or swallows the next reply and fails its
+# checksum; a reply sent after a later one is dropped as out of order (or late).
+@pytest.mark.parametrize("kind, counters, at_least", [
+    ("bad_checksum", ("bad_checksum",), 3), ("corrupt", ("bad_checksum",), 3), ("bad_length", ("bad_length",), 3),
+    ("truncate", ("truncated", "bad_checksum"), 1), ("unknown_address", ("address", "index"), 3),
+    ("out_of_order", ("index", "late"), 3), ("silent", ("timeouts",), 3), ("garbage", ("skipped_bytes",), 17),
 ])
-def test_each_fault_is_counted_and_dropped_and_feedback_stays_true(homed, kind, counter):
+def test_each_fault_is_counted_and_dropped_and_feedback_stays_true(homed, kind, counters, at_least):
     drv, emu = homed
     drv.write(HandCommand(channel_target_rad=np.full(9, 0.3)))
-    before = drv.counters()
+    before = _dropped(drv.counters(), *counters)
     emu.inject(kind, 3)
     assert _wait_for(lambda: emu.faults[kind] == 0)
-    time.sleep(0.1)
-    after = drv.counters()
-    if counter in ("address", "index"):
-        assert after["unexpected"].get(counter, 0) - before["unexpected"].get(counter, 0) >= 3
-    else:
-        assert after[counter] > before[counter]
+    assert _wait_for(lambda: _dropped(drv.counters(), *counters) - before >= at_least, 1.0), drv.counters()
     # The stream went on: feedback is fresh and equals the device's true positions.
     assert _wait_for(lambda: np.allclose(drv.read().channel_position_rad, 0.3, atol=2e-3))
     s = drv.read()
@@ -205,3 +206,13 @@ def test_a_missing_port_is_a_clear_error():
     drv = SvhSerialHand(SvhSerialConfig(port="/dev/does-not-exist-svh"))
     with pytest.raises(Exception, match="cannot open the SVH serial port '/dev/does-not-exist-svh'.*dialout"):
         drv.connect()
+
+
+def test_a_truncated_reply_is_discarded_after_a_silence_and_the_command_retried(homed):
+    drv, emu = homed
+    drv.stop_stream()
+    emu.inject("truncate", 1)
+    before = drv.link.truncated
+    reply = drv.send(0x00, 4)  # GET_CONTROL_FEEDBACK of channel 4: the first reply is cut
+    assert drv.link.truncated == before + 1 and drv.link.parser.bad_checksum == 0
+    assert reply.channel == 4 and len(reply.payload) == 64

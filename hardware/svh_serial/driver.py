@@ -10,8 +10,9 @@ home(): every channel in ``RESET_ORDER`` against its hard stop (``SvhHoming``), 
 channel enabled and holding its idle position, and the stream thread starts.
 
 Stream thread: one ``SET_CONTROL_COMMAND_ALL`` with the newest targets per period
-(``stream_hz``); its reply is the feedback of all channels, so ``read()`` and ``write()``
-never touch the port: the 1 kHz node loop only copies arrays. ``read()`` raises
+(``stream_hz``; at most ``stream_window`` awaiting their replies); its reply is the
+feedback of all channels, so ``read()`` and ``write()`` never touch the port: the 1 kHz
+node loop only copies arrays. ``read()`` raises
 ``ConnectionLostError`` when no valid feedback came for ``lost_after_s`` (the hand holds
 its last target on its own meanwhile) or the port is gone.
 
@@ -54,7 +55,8 @@ class SvhSerialConfig:
     ``reply_timeout_s``: wait for one reply; ``command_retries``: resends of a command whose
     reply was lost (not in the stream, whose next frame is the retry). ``connect_attempts``: tries of the connect
     sequence. ``stream_hz``: command/feedback round trips per second after homing (0: as
-    fast as the link goes, ≈ 1 kHz). ``lost_after_s``: no valid feedback this long and
+    fast as the link goes, ≈ 1.2 kHz); ``stream_window``: stream frames sent before their
+    replies came (4: the next command does not wait for a slow reply; the vendor never waits). ``lost_after_s``: no valid feedback this long and
     ``read`` raises. ``homing_*``: stall timeout, go-to-idle timeout, tries per channel,
     hits on the stop, idle tolerance [ticks]. ``current_limit_a``: force limits, the
     current controllers' ±limits [A] per channel (empty: the firmware's parameter set).
@@ -68,6 +70,7 @@ class SvhSerialConfig:
     command_retries: int = 3
     connect_attempts: int = 3
     stream_hz: float = 500.0
+    stream_window: int = 4
     lost_after_s: float = 0.5
     homing_stall_timeout_s: float = 10.0
     homing_idle_timeout_s: float = 10.0
@@ -108,7 +111,6 @@ class SvhSerialHand(HandDriver):
         self.enable_mask = 0
         self.connect_attempts_used = 0
         self.n_clipped_commands = 0
-        self.stream_timeouts = 0
         self._kt = np.asarray(cfg.torque_constant_nm_per_a, float)
         self._lock = threading.Lock()
         self._pos_ticks = np.zeros(p.N_CHANNELS, np.int64)
@@ -327,9 +329,8 @@ class SvhSerialHand(HandDriver):
             with self._lock:
                 targets = self._target_ticks.copy()
             try:
-                self.send(Cmd.SET_CONTROL_COMMAND_ALL, 0, p.pack_targets_all(targets), retries=0)
-            except ReplyTimeoutError:
-                self.stream_timeouts += 1
+                self.link.send_windowed(Cmd.SET_CONTROL_COMMAND_ALL, 0, p.pack_targets_all(targets),
+                                        window=self.config.stream_window)
             except ConnectionLostError:
                 return  # the port is gone: read() reports it
             if period_s:

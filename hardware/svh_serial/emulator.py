@@ -4,13 +4,14 @@
 reads frames (the same ``FrameParser`` as the host), answers **every** valid one with the
 same index and address and a 64-byte payload (§2: SET commands are answered like their
 GET), and steps the plant with the wall time between frames. A reply leaves no earlier
-than ``frame_time_s`` (0.78 ms, 72 bytes at 921600 baud) after its request arrived.
+than ``frame_time_s`` (0.78 ms, 72 bytes at 921600 baud) after its request arrived and
+after the previous reply left.
 
 Faults (``inject(kind, count=1)``, applied to the next ``count`` replies):
 ``bad_checksum`` (checksum bytes wrong), ``corrupt`` (a payload byte flipped, checksums
 left), ``bad_length`` (a length field far too long), ``truncate`` (only the first half of
 the frame), ``unknown_address`` (command 0xE), ``out_of_order`` (the reply is held back
-and sent just before the next one that is not), ``silent`` (no reply), ``garbage`` (random bytes before
+and sent just after the next one that is not), ``silent`` (no reply), ``garbage`` (random bytes before
 the reply). ``stop_answering()`` / ``resume()``; ``disappear()`` closes the pty (a
 device unplugged).
 """
@@ -121,6 +122,7 @@ class SvhEmulator:
         self.faults: Counter = Counter()
         self.replies = 0
         self._held = b""
+        self._tx_free_s = 0.0
         self._silent = False
         self._rng = np.random.default_rng(seed)
         self._lock = threading.Lock()
@@ -224,14 +226,17 @@ class SvhEmulator:
             out = out[: FRAME_BYTES // 2]
         elif kind == "garbage":
             out = bytearray(self._rng.integers(0, 256, 17, dtype=np.uint8).tobytes().replace(b"\x4c", b"\x00")) + out
-        wait_s = rx_s + self.frame_time_s - time.perf_counter()
+        # One frame at a time on the wire: a reply leaves a frame time after its request
+        # arrived and after the previous reply left.
+        self._tx_free_s = max(rx_s, self._tx_free_s) + self.frame_time_s
+        wait_s = self._tx_free_s - time.perf_counter()
         if wait_s > 0:
             time.sleep(wait_s)
         if kind == "out_of_order":
             self._held += bytes(out)
             return
-        if self._held:
-            out, self._held = bytearray(self._held) + out, b""
+        if self._held:  # the held replies come after this one: out of order
+            out, self._held = out + bytearray(self._held), b""
         try:
             os.write(self._master, bytes(out))
             self.replies += 1

@@ -1,18 +1,22 @@
 """The serial link to an SVH: one reader thread, one writer at a time, one reply per frame.
 
-``transact(command, channel, payload)`` holds the TX lock, sends one frame with the next
-index, and waits (``reply_timeout_s``) for the reply with the same address and index; the
-lock also keeps every TX at least ``tx_gap_s`` (782 µs, the vendor's guard) after the
-previous one, so frames never interleave and the hand is never flooded.
+Every frame sent is kept as *outstanding* (its index and address) until its reply comes.
+The TX lock makes one writer at a time and keeps every TX at least ``tx_gap_s`` (782 µs,
+the vendor's guard) after the previous one, so frames never interleave. Two ways to send:
 
-The reader thread parses every byte that arrives (``FrameParser``): a frame with a bad
-checksum or length is counted and dropped; a valid frame that is not the awaited reply (a
-late reply, one out of order, an unknown address) is counted in ``unexpected`` and
-dropped. A frame left unfinished when the next request goes out (a truncated reply) is
-counted in ``truncated`` and discarded, so it cannot swallow the next reply. The awaited
-reply goes to ``on_reply`` (in the reader thread) before
-``transact`` returns it. A closed or vanished port ends the reader and makes every later
-call raise ``ConnectionLostError``.
+- ``transact``: send and wait (``reply_timeout_s``) for this frame's reply (setup, homing);
+- ``send_windowed``: send without waiting, with at most ``window`` frames outstanding (the
+  stream: the hand answers frame after frame as the vendor's driver uses it, so a slow
+  reply does not stall the next command).
+
+The reader thread parses every byte (``FrameParser``): a frame with a bad checksum or
+length is counted and dropped. A valid frame is matched to the outstanding ones: the
+oldest match is the reply (older outstanding frames are then lost: counted in
+``timeouts``); a frame matching none (late, out of order, an unknown address) is counted
+in ``unexpected`` and dropped. A reply goes to ``on_reply`` (in the reader thread) before
+it counts as received. A frame left unfinished for ``TRUNCATED_GAP_S`` is truncated: counted
+and discarded. A closed or vanished port ends the reader; every later call raises
+``ConnectionLostError``.
 """
 
 from __future__ import annotations
@@ -20,7 +24,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
+from dataclasses import dataclass
 
 import serial
 
@@ -32,10 +37,22 @@ log = logging.getLogger(__name__)
 BAUDRATE = 921600
 #: The vendor's pause after every TX ("the hardware will die" without it).
 TX_GAP_S = 782e-6
+#: Silence inside a frame that makes it truncated (bytes of a frame follow each other
+#: within 11 µs at 921600 baud).
+TRUNCATED_GAP_S = 5e-3
 
 
 class ReplyTimeoutError(ConnectionLostError):
     """No valid reply to one frame within the reply timeout."""
+
+
+@dataclass
+class _Outstanding:
+    index: int
+    address: int
+    sent_s: float
+    reply: Frame | None = None
+    lost: bool = False
 
 
 class SerialLink:
@@ -58,18 +75,16 @@ class SerialLink:
         self._serial: serial.Serial | None = None
         self._tx_lock = threading.Lock()
         self._cv = threading.Condition()
-        self._awaited: tuple[int, int] | None = None
-        self._reply: Frame | None = None
+        self._outstanding: deque[_Outstanding] = deque()
         self._last_tx_s = 0.0
         self._stop = threading.Event()
-        self._resync = threading.Event()
         self._reader: threading.Thread | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
         try:
             self._serial = serial.Serial(self.port, self.baudrate, bytesize=8, parity="N", stopbits=1,
-                                         timeout=0.05, rtscts=False, xonxoff=False)
+                                         timeout=TRUNCATED_GAP_S, rtscts=False, xonxoff=False)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise HardwareError(
                 f"cannot open the SVH serial port {self.port!r}: {exc}; check the path, that the adapter is "
@@ -90,16 +105,19 @@ class SerialLink:
                 self._serial.close()
             finally:
                 self._serial = None
+        with self._cv:
+            self._outstanding.clear()
 
     def reset_counts(self) -> None:
         """Restart the index at 0 and the sent/received counts (every connect attempt)."""
-        with self._tx_lock:
+        with self._tx_lock, self._cv:
             self.index.reset()
             self.sent = self.received = 0
+            self._outstanding.clear()
 
     @property
     def rejected(self) -> int:
-        """Frames received and dropped: bad checksum or length, or not the awaited reply."""
+        """Frames received and dropped: bad checksum or length, or no reply to anything sent."""
         return self.parser.rejected + sum(self.unexpected.values())
 
     # ------------------------------------------------------------------ TX
@@ -107,41 +125,61 @@ class SerialLink:
                  timeout_s: float | None = None) -> Frame:
         """Send one frame and return its reply; ``ReplyTimeoutError`` when none comes,
         ``ConnectionLostError`` when the port is gone."""
+        out = self._send(command, channel, payload)
+        deadline = out.sent_s + (self.reply_timeout_s if timeout_s is None else timeout_s)
+        with self._cv:
+            while out.reply is None and not out.lost and self.lost_reason is None:
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    break
+                self._cv.wait(left)
+            if out.reply is None and not out.lost and out in self._outstanding:
+                self._outstanding.remove(out)
+                self.timeouts += 1
+        if out.reply is None:
+            self._check_alive()
+            raise ReplyTimeoutError(
+                f"SVH on {self.port}: no reply to command 0x{command:02X} channel {channel} (index {out.index}) "
+                f"within {1e3 * (deadline - out.sent_s):.0f} ms"
+            )
+        return out.reply
+
+    def send_windowed(self, command: int, channel: int = 0, payload: bytes = b"", window: int = 2) -> None:
+        """Send one frame once fewer than ``window`` are outstanding (frames older than the
+        reply timeout are given up: counted in ``timeouts``); its reply is handled by
+        ``on_reply`` when it comes."""
+        with self._cv:
+            while len(self._outstanding) >= window and self.lost_reason is None:
+                oldest = self._outstanding[0]
+                left = oldest.sent_s + self.reply_timeout_s - time.perf_counter()
+                if left <= 0:
+                    self._outstanding.popleft()
+                    oldest.lost = True
+                    self.timeouts += 1
+                    continue
+                self._cv.wait(left)
+        self._send(command, channel, payload)
+
+    def _send(self, command: int, channel: int, payload: bytes) -> _Outstanding:
         address = make_address(command, channel)
         with self._tx_lock:
             self._check_alive()
             wait_s = self._last_tx_s + self.tx_gap_s - time.perf_counter()
             if wait_s > 0:
                 time.sleep(wait_s)
-            if self.parser.in_frame:  # a truncated frame: its rest never comes, start afresh
-                self._resync.set()
             index = self.index.next()
             frame = encode_frame(index, address, payload)
+            out = _Outstanding(index, address, time.perf_counter())
             with self._cv:
-                self._awaited, self._reply = (index, address), None
+                self._outstanding.append(out)
             try:
                 self._serial.write(frame)
             except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
                 self._lose(f"write failed: {exc}")
                 self._check_alive()
-            self._last_tx_s = time.perf_counter()
+            self._last_tx_s = out.sent_s = time.perf_counter()
             self.sent += 1
-            deadline = self._last_tx_s + (self.reply_timeout_s if timeout_s is None else timeout_s)
-            with self._cv:
-                while self._reply is None and self.lost_reason is None:
-                    left = deadline - time.perf_counter()
-                    if left <= 0:
-                        break
-                    self._cv.wait(left)
-                reply, self._awaited = self._reply, None
-            if reply is None:
-                self._check_alive()
-                self.timeouts += 1
-                raise ReplyTimeoutError(
-                    f"SVH on {self.port}: no reply to command 0x{command:02X} channel {channel} (index {index}) "
-                    f"within {1e3 * (deadline - self._last_tx_s):.0f} ms"
-                )
-            return reply
+            return out
 
     def _check_alive(self) -> None:
         if self.lost_reason is not None:
@@ -166,27 +204,35 @@ class SerialLink:
                 if not self._stop.is_set():
                     self._lose(f"port closed or device gone: {exc}")
                 return
-            if self._resync.is_set():
-                self._resync.clear()
-                if self.parser.in_frame:
+            if not data:
+                if self.parser.in_frame:  # silence inside a frame: its rest never comes
                     self.truncated += 1
                     self.parser.reset()
-            if data:
-                for frame in self.parser.feed(data):
-                    self._on_frame(frame)
+                continue
+            for frame in self.parser.feed(data):
+                self._on_frame(frame)
+
+    def _match(self, frame: Frame) -> int | None:
+        for k, out in enumerate(self._outstanding):
+            if out.address == frame.address and (out.index == frame.index or not self.match_index):
+                return k
+        return None
 
     def _on_frame(self, frame: Frame) -> None:
         with self._cv:
-            awaited = self._awaited
-        if awaited is None:
-            self._unexpected("late", "no request outstanding", frame)
-            return
-        index, address = awaited
-        if frame.address != address:
-            self._unexpected("address", f"address mismatch (awaited 0x{address:02X})", frame)
-            return
-        if self.match_index and frame.index != index:
-            self._unexpected("index", f"index mismatch, out of order (awaited {index})", frame)
+            k = self._match(frame)
+            if k is None:
+                indices = [o.index for o in self._outstanding]
+                if frame.index in indices:
+                    key, why = "address", f"address mismatch for index {frame.index}"
+                elif not indices or 0 < (indices[0] - frame.index) % 255 < 128:
+                    key, why = "late", f"index {frame.index} was given up (a late reply)"
+                else:
+                    key, why = "index", f"index {frame.index} matches none outstanding {indices} (out of order)"
+            else:
+                out = self._outstanding[k]
+        if k is None:
+            self._unexpected(key, why, frame)
             return
         if self.on_reply is not None:
             try:
@@ -195,10 +241,17 @@ class SerialLink:
                 self._unexpected("payload", f"bad payload: {exc}", frame)
                 return
         with self._cv:
-            if self._awaited == awaited:
-                self._reply = frame
-                self.received += 1
-                self._cv.notify_all()
+            if out not in self._outstanding:  # given up meanwhile: its data is true, but late
+                self.unexpected["late"] += 1
+                return
+            while self._outstanding[0] is not out:
+                skipped = self._outstanding.popleft()  # answered out of order or never: lost
+                skipped.lost = True
+                self.timeouts += 1
+            self._outstanding.popleft()
+            out.reply = frame
+            self.received += 1
+            self._cv.notify_all()
 
     def _unexpected(self, key: str, reason: str, frame: Frame) -> None:
         self.unexpected[key] += 1
