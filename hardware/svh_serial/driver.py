@@ -26,7 +26,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -36,7 +36,7 @@ from hardware.driver import HandDriver
 from hardware.errors import ConnectionLostError, HardwareError, InvalidCommandError
 from hardware.svh_serial import protocol as p
 from hardware.svh_serial.framing import Frame
-from hardware.svh_serial.homing import DEFAULT_HOME, TickMap
+from hardware.svh_serial.homing import DEFAULT_HOME, HomeSettings, TickMap
 from hardware.svh_serial.homing_run import SvhHoming
 from hardware.svh_serial.link import BAUDRATE, SerialLink, ReplyTimeoutError
 from hardware.svh_serial.protocol import Cmd
@@ -81,7 +81,6 @@ class SvhSerialConfig:
     torque_constant_nm_per_a: tuple[float, ...] = _t(svh.TORQUE_CONSTANT_NM_PER_A)
     velocity_filter_s: float = 0.01
     match_index: bool = True
-    home: tuple = field(default=DEFAULT_HOME)
 
     def __post_init__(self) -> None:
         if self.current_limit_a and (len(self.current_limit_a) != p.N_CHANNELS
@@ -92,13 +91,18 @@ class SvhSerialConfig:
 
 
 class SvhSerialHand(HandDriver):
-    """See the module docstring. ``SvhSerialHand(config, clock=None)``."""
+    """See the module docstring. ``SvhSerialHand(config, clock=None, home=DEFAULT_HOME)``;
+    ``home``: the channels' ``HomeSettings`` (directions, offsets, ranges, factors)."""
 
     name = "svh-serial"
 
-    def __init__(self, config: SvhSerialConfig | None = None, clock: Clock | None = None) -> None:
+    def __init__(self, config: SvhSerialConfig | None = None, clock: Clock | None = None,
+                 home: tuple[HomeSettings, ...] = DEFAULT_HOME) -> None:
         super().__init__()
         self.config = cfg = config or SvhSerialConfig()
+        if len(home) != p.N_CHANNELS:
+            raise HardwareError(f"home: expected {p.N_CHANNELS} HomeSettings, got {len(home)}")
+        self.home_settings = tuple(home)
         self.clock = clock or WallClock()
         self.link = SerialLink(cfg.port, cfg.baudrate, cfg.reply_timeout_s, match_index=cfg.match_index,
                                on_reply=self._on_reply)

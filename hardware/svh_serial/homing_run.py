@@ -54,10 +54,10 @@ class SvhHoming:
                 raise HomingError(f"SVH channel {ch} not homed after {self.cfg.homing_tries} tries: {errors[-1]}")
             self.duration_s[ch] = time.perf_counter() - t0
             log.info("SVH channel %d homed: stop at %d ticks (%.2f s)", ch, self.stop_ticks[ch], self.duration_s[ch])
-        return TickMap(self.cfg.home, self.stop_ticks)
+        return TickMap(self.drv.home_settings, self.stop_ticks)
 
     def home_channel(self, ch: int) -> int:
-        drv, cfg, home = self.drv, self.cfg, self.cfg.home[ch]
+        drv, cfg, home = self.drv, self.cfg, self.drv.home_settings[ch]
         drv.send_settings(ch, position=drv.params.reset_position(ch))
         pos, cur = drv.position_settings[ch], drv.current_settings[ch]
         drv.disable_all()
