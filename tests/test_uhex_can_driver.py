@@ -182,18 +182,20 @@ def test_joint_velocities_follow_a_moving_operator():
         drv.home()
         try:
             assert drv.state_hz == 200.0  # from the heartbeat
-            q, v, t = [], [], []
+            q, v, k = [], [], []
             t_end = time.perf_counter() + 1.5
             while time.perf_counter() < t_end:
                 s = drv.read()
-                q.append(s.joint_position_rad), v.append(s.joint_velocity_rad_s), t.append(s.stamp_s)
+                q.append(s.joint_position_rad), v.append(s.joint_velocity_rad_s), k.append(drv.latest_sample)
                 drv.write(ExoCommand(motor_torque_nm=np.zeros(5)))
                 time.sleep(0.005)
             q, v = np.array(q), np.array(v)
             moved = np.ptp(q, axis=0) > 0.1
             assert moved.sum() >= 4  # the program closes the fingers
-            # Against an independent estimate: the angles' change over the run vs the integral of velocities.
-            integral = np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(t)[:, None], axis=0)
-            np.testing.assert_allclose(integral[moved], (q[-1] - q[0])[moved], atol=0.15)
+            # Against an independent estimate: the angles' change over the run vs the integral of
+            # the velocities over the device's time (Sample steps / StateRate).
+            dt = (np.diff(k) % 256) / drv.state_hz
+            integral = np.sum(0.5 * (v[1:] + v[:-1]) * dt[:, None], axis=0)
+            np.testing.assert_allclose(integral[moved], (q[-1] - q[0])[moved], atol=0.1)
         finally:
             drv.disconnect()

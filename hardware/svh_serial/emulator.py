@@ -21,7 +21,6 @@ from __future__ import annotations
 import logging
 import os
 import select
-import threading
 import time
 import tty
 from collections import Counter
@@ -29,6 +28,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from hardware.emulation import EmulatorThread
 from hardware.svh_serial import protocol as p
 from hardware.svh_serial.framing import FRAME_BYTES, Frame, FrameParser, encode_frame
 from hardware.svh_serial.protocol import Cmd
@@ -110,23 +110,23 @@ class SvhDevice:
                              pwm_otw=0 if s.pwm_otw == 0x1F else self.state.pwm_otw)
 
 
-class SvhEmulator:
+class SvhEmulator(EmulatorThread):
     """``SvhEmulator(plant, link=None, frame_time_s=0.78e-3)``; ``start()``, ``close()``;
     a context manager. ``link``: a path symlinked to the pty (e.g. ``/tmp/svh``)."""
 
+    FAULTS = FAULTS
+    DEVICE = "SVH"
+
     def __init__(self, plant, link: str | None = None, frame_time_s: float = 0.78e-3,
                  firmware: tuple[int, int] = (2, 3), seed: int = 0) -> None:
+        super().__init__()
         self.device = SvhDevice(plant, firmware)
         self.frame_time_s = frame_time_s
         self.parser = FrameParser()
-        self.faults: Counter = Counter()
         self.replies = 0
         self._held = b""
         self._tx_free_s = 0.0
-        self._silent = False
         self._rng = np.random.default_rng(seed)
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
         self._master, slave = os.openpty()
         tty.setraw(slave)
         self._slave = slave
@@ -136,38 +136,12 @@ class SvhEmulator:
             if os.path.lexists(link):
                 os.unlink(link)
             os.symlink(self.path, link)
-        self._thread = threading.Thread(target=self._run, name="svh-emulator", daemon=True)
         self._closed = False
 
     # ------------------------------------------------------------------ control
-    def start(self) -> SvhEmulator:
-        if not self._thread.is_alive() and not self._stop.is_set():
-            self._thread.start()
-        return self
-
-    def __enter__(self) -> SvhEmulator:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def inject(self, kind: str, count: int = 1) -> None:
-        if kind not in FAULTS:
-            raise ValueError(f"unknown SVH fault {kind!r}; valid: {', '.join(FAULTS)}")
-        with self._lock:
-            self.faults[kind] += count
-
-    def stop_answering(self) -> None:
-        self._silent = True
-
-    def resume(self) -> None:
-        self._silent = False
-
     def disappear(self) -> None:
         """Close the pty as an unplugged adapter would: the host's reads fail."""
-        self._stop.set()
-        if self._thread.is_alive() and threading.current_thread() is not self._thread:
-            self._thread.join(timeout=1.0)
+        self._join()
         self._close_fds()
 
     def close(self) -> None:
@@ -207,10 +181,7 @@ class SvhEmulator:
         if payload is None or self._silent:
             return
         address = frame.address
-        with self._lock:
-            kind = next((k for k in FAULTS if self.faults[k] > 0), None)
-            if kind:
-                self.faults[kind] -= 1
+        kind = self._take_fault()
         if kind == "silent":
             return
         if kind == "unknown_address":

@@ -107,6 +107,8 @@ class UHexCanExo(ExoDriver):
         self.fault: tuple[int, int] | None = None  # (code, actuator bitmask)
         self.command_timeouts = 0
         self.samples = 0
+        self.heartbeats = 0
+        self.latest_sample: int | None = None  # the Sample counter of the newest state
         self.state_hz: float | None = None  # the device's sample rate, from its heartbeat
         self.lost_reason: str | None = None
         self._lock = threading.Lock()
@@ -138,10 +140,13 @@ class UHexCanExo(ExoDriver):
 
     def _do_home(self) -> None:
         cfg = self.config
-        self.fault = None
+        seen = self.heartbeats
         self._send_enable(True, clear_fault=True)
-        ok = self._wait(lambda: self.device_state == codec.ENABLED and self._latest is not None
-                        and self.fault is None, cfg.connect_timeout_s)
+        # An ENABLED heartbeat after the request: any fault frame before it is history.
+        ok = self._wait(lambda: self.heartbeats > seen and self.device_state == codec.ENABLED, cfg.connect_timeout_s)
+        if ok:
+            self.fault = None
+            ok = self._wait(lambda: self._latest is not None and self.fault is None, cfg.connect_timeout_s)
         if not ok:
             state = codec.STATE_NAMES.get(self.device_state, self.device_state)
             raise DeviceFaultError(f"the U-HEx did not become ENABLED within {cfg.connect_timeout_s} s "
@@ -222,6 +227,7 @@ class UHexCanExo(ExoDriver):
             if self._hb_counter is not None and v["Counter"] != (self._hb_counter + 1) % 256:
                 self.rejects["heartbeat_gap"] += 1
             self._hb_counter, self._heartbeat_s = v["Counter"], now_s
+            self.heartbeats += 1
             self.command_timeouts = v["CommandTimeouts"]
             self.state_hz = float(v["StateRate"]) or None
             self.device_state = int(v["State"])
@@ -283,7 +289,7 @@ class UHexCanExo(ExoDriver):
                          motor_position_rad=motor[:, 0], motor_velocity_rad_s=motor[:, 1],
                          motor_torque_nm=self._kt * motor[:, 2])
         with self._lock:
-            self._latest = state
+            self._latest, self.latest_sample = state, sample
         self.samples += 1
 
     # ------------------------------------------------------------------ read / write

@@ -8,8 +8,8 @@ steps at once when it falls behind):
 - reads ``UHEX_ENABLE`` (enable, clear fault) and ``UHEX_TORQUE_CMD`` (CRC checked, bad
   frames counted in ``rejects``); torques apply only while ENABLED and for at most
   ``command_timeout_s`` after the last command (then zero, counted in the heartbeat);
-- steps the plant and, every ``1/state_hz``, sends the 10 state frames of one sample;
-  every ``1/heartbeat_hz`` the heartbeat (and the fault frame while faulted).
+- steps the plant and, every ``1/state_hz`` of its time, sends the 10 state frames of one
+  sample; every ``1/heartbeat_hz`` the heartbeat (and the fault frame while faulted).
   Motor current = torque / ``torque_constant_nm_per_a``.
 
 Faults (``inject(kind, count=1)``, on the next ``count`` samples): ``bad_crc``,
@@ -22,7 +22,6 @@ torque until cleared), ``stop_answering()``/``resume()``, ``disappear()`` (bus c
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from collections import Counter
 
@@ -31,6 +30,7 @@ import numpy as np
 
 from hardware import uhex
 from hardware.driver import DriverState
+from hardware.emulation import EmulatorThread
 from hardware.types import ExoCommand
 from hardware.uhex_can import codec
 from hardware.uhex_can.driver import open_bus
@@ -42,11 +42,15 @@ MAX_STEPS = 10
 FAULTS = ("bad_crc", "corrupt", "truncated", "unknown_id", "out_of_order")
 
 
-class UHexEmulator:
+class UHexEmulator(EmulatorThread):
+    FAULTS = FAULTS
+    DEVICE = "U-HEx"
+
     def __init__(self, plant, interface: str = "udp_multicast", channel: str = "239.74.163.2",
                  bitrate: int = 1_000_000, udp_port: int = 0, state_hz: float = 500.0,
                  heartbeat_hz: float = 50.0, physics_dt_s: float = 1e-3, command_timeout_s: float = 0.05,
                  torque_constant_nm_per_a=(0.1,) * uhex.N_ACTUATORS) -> None:
+        super().__init__()
         self.plant = plant
         if plant.state is DriverState.DISCONNECTED:
             plant.connect()
@@ -54,7 +58,9 @@ class UHexEmulator:
             plant.home()
         self.bus = open_bus(interface, channel, bitrate, udp_port)
         self.physics_dt_s, self.command_timeout_s = physics_dt_s, command_timeout_s
-        self.state_period_s, self.heartbeat_period_s = 1.0 / state_hz, 1.0 / heartbeat_hz
+        self.steps_per_sample = max(1, round(1.0 / (state_hz * physics_dt_s)))
+        self.state_period_s = self.steps_per_sample * physics_dt_s
+        self.heartbeat_period_s = 1.0 / heartbeat_hz
         self._kt = np.asarray(torque_constant_nm_per_a, float)
         self.state = codec.DISABLED
         self.fault = (0, 0)
@@ -63,51 +69,22 @@ class UHexEmulator:
         self.command_timeouts = 0
         self.rejects: Counter = Counter()
         self.commands = 0
-        self.faults: Counter = Counter()
         self.sample = 0
         self._held: list[can.Message] = []
         self._hb = 0
         self._last_cmd_s: float | None = None
-        self._silent = False
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
         self._own = {codec.frame_id(n) for n in (*codec.STATE_FRAMES, codec.HEARTBEAT, codec.FAULT)}
-        self._thread = threading.Thread(target=self._run, name="uhex-emulator", daemon=True)
 
     # ------------------------------------------------------------------ control
-    def start(self) -> UHexEmulator:
-        if not self._thread.is_alive() and not self._stop.is_set():
-            self._thread.start()
-        return self
-
-    def __enter__(self) -> UHexEmulator:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def inject(self, kind: str, count: int = 1) -> None:
-        if kind not in FAULTS:
-            raise ValueError(f"unknown U-HEx fault {kind!r}; valid: {', '.join(FAULTS)}")
-        with self._lock:
-            self.faults[kind] += count
-
     def raise_fault(self, code: int = 1, actuators: int = 0b00001) -> None:
         with self._lock:
             self.state, self.fault = codec.FAULTED, (code, actuators)
             self.fault_count += 1
             self.torque_nm[:] = 0.0
 
-    def stop_answering(self) -> None:
-        self._silent = True
-
-    def resume(self) -> None:
-        self._silent = False
-
     def disappear(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive() and threading.current_thread() is not self._thread:
-            self._thread.join(timeout=2.0)
+        """Leave the bus as an unplugged device would: no heartbeat, no state."""
+        self._join()
         if self.bus is not None:
             self.bus.shutdown()
             self.bus = None
@@ -118,10 +95,12 @@ class UHexEmulator:
 
     # ------------------------------------------------------------------ loop
     def _run(self) -> None:
-        """Physics steps, state and heartbeat on wall-clock deadlines; when the machine is
-        too slow the physics takes at most ``MAX_STEPS`` steps per turn (time stretches)."""
+        """Physics steps on the wall clock (at most ``MAX_STEPS`` per turn: on a slow machine
+        the device's time stretches); a state sample every ``state_period_s`` of device
+        time (the ``Sample`` counter counts those periods, skipped ones included, so the
+        host's velocities are true in device time); the heartbeat on the wall clock."""
         now = time.perf_counter()
-        t_sim, t_state, t_hb = now, now, now
+        t_sim, t_hb, steps = now, now, 0
         while not self._stop.is_set():
             self._receive()
             self._apply_torque(time.perf_counter())
@@ -129,17 +108,16 @@ class UHexEmulator:
             n = min(int((now - t_sim) / self.physics_dt_s), MAX_STEPS)
             if n > 0:
                 self.plant.advance(n * self.physics_dt_s)
+                periods = (steps + n) // self.steps_per_sample - steps // self.steps_per_sample
+                steps += n
+                if periods and not self._silent:
+                    self._send_state(periods)
             t_sim = max(t_sim + n * self.physics_dt_s, now - MAX_STEPS * self.physics_dt_s)
-            if not self._silent:
-                if now >= t_state:
-                    self._send_state()
-                if now >= t_hb:
-                    self._send_heartbeat()
-            if now >= t_state:
-                t_state = max(t_state + self.state_period_s, now)
             if now >= t_hb:
+                if not self._silent:
+                    self._send_heartbeat()
                 t_hb = max(t_hb + self.heartbeat_period_s, now)
-            wait = min(t_sim + self.physics_dt_s, t_state, t_hb) - time.perf_counter()
+            wait = min(t_sim + self.physics_dt_s, t_hb) - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
 
@@ -185,9 +163,9 @@ class UHexEmulator:
         fid, data = codec.encode(name, values)
         return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
 
-    def _send_state(self) -> None:
+    def _send_state(self, periods: int = 1) -> None:
         s = self.plant.read()
-        self.sample = (self.sample + 1) % 256
+        self.sample = (self.sample + periods) % 256
         q = np.clip(s.joint_position_rad, -3.2768, 3.2767)
         joints = dict(zip(uhex.JOINT_NAMES, q.tolist()))
         msgs = []
@@ -199,10 +177,7 @@ class UHexEmulator:
             msgs.append(self._frame(name, {"Position": round(float(np.clip(s.motor_position_rad[i], -3.2768, 3.2767)), 4),
                                            "Velocity": round(float(np.clip(s.motor_velocity_rad_s[i], -32.768, 32.767)), 3),
                                            "Current": round(float(current[i]), 3), "Sample": self.sample}))
-        with self._lock:
-            kind = next((f for f in FAULTS if self.faults[f] > 0), None)
-            if kind:
-                self.faults[kind] -= 1
+        kind = self._take_fault()
         if kind == "bad_crc":
             msgs[3].data[7] ^= 0xFF
         elif kind == "corrupt":
