@@ -10,7 +10,14 @@ from hypothesis import strategies as st
 
 from hardware import svh
 from hardware.svh_serial import protocol as p
-from hardware.svh_serial.framing import FRAME_BYTES, FrameParser, IndexCounter, checksums, encode_frame, make_address
+from hardware.svh_serial.framing import (
+    FRAME_BYTES,
+    FrameParser,
+    IndexCounter,
+    checksums,
+    encode_frame,
+    make_address,
+)
 from hardware.svh_serial.homing import DEFAULT_HOME, RESET_ORDER, TickMap
 
 

@@ -13,9 +13,16 @@ from hardware import svh
 from hardware.driver import DriverState
 from hardware.errors import ConnectionLostError
 from hardware.registry import open_hand_driver
-from hardware.svh_serial import KinematicPlant, SvhEmulator, SvhSerialConfig, SvhSerialHand, random_stops
+from hardware.svh_serial import (
+    KinematicPlant,
+    SvhEmulator,
+    SvhSerialConfig,
+    SvhSerialHand,
+    random_stops,
+)
 from hardware.svh_serial.homing import DEFAULT_HOME
 from hardware.types import HandCommand
+from tests.device_helpers import wait_for
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -31,14 +38,6 @@ def _true_stops(emu: SvhEmulator) -> np.ndarray:
     plant = emu.device.plant
     return np.where([h.direction > 0 for h in DEFAULT_HOME], plant.stop_hi, plant.stop_lo)
 
-
-def _wait_for(pred, timeout_s: float = 3.0) -> bool:
-    t_end = time.perf_counter() + timeout_s
-    while time.perf_counter() < t_end:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return False
 
 
 @pytest.fixture
@@ -69,7 +68,7 @@ def test_homing_finds_every_hard_stop_from_a_random_start_and_ends_idle(seed):
             plant = emu.device.plant
             assert emu.device.enabled().all() and emu.device.state.pwm_reset == 0x3FF
             idle = drv.tick_map.idle_ticks
-            assert _wait_for(lambda: np.all(np.abs(plant.position_ticks - idle) < 1000))
+            assert wait_for(lambda: np.all(np.abs(plant.position_ticks - idle) < 1000))
             q_idle = np.array([(h.idle_offset - h.base_offset) * h.ticks2rad for h in DEFAULT_HOME])
             np.testing.assert_allclose(drv.read().channel_position_rad, q_idle, atol=1000 * np.abs(drv.tick_map.ticks2rad).max())
             assert emu.device.commands["SET_CURRENT_SETTINGS"] >= 18  # connect (9) and the parameter set (9)
@@ -88,9 +87,9 @@ def test_targets_move_the_fingers_and_out_of_range_ones_are_clipped_never_sent(h
     assert applied.values[4] == drv.channel_upper_rad()[4] == 1.33 and applied.values[5] == 0.0
     assert drv.n_clipped_commands == 1
     tm = drv.tick_map
-    assert _wait_for(lambda: np.array_equal(emu.device.target_ticks, tm.to_ticks(applied.values)))
+    assert wait_for(lambda: np.array_equal(emu.device.target_ticks, tm.to_ticks(applied.values)))
     assert tm.in_range(emu.device.target_ticks).all()  # the hand never got a target outside its range
-    assert _wait_for(lambda: np.allclose(drv.read().channel_position_rad, applied.values, atol=2e-3))
+    assert wait_for(lambda: np.allclose(drv.read().channel_position_rad, applied.values, atol=2e-3))
     s = drv.read()
     np.testing.assert_allclose(s.channel_position_rad, tm.to_rad(emu.device.plant.position_ticks), atol=1e-3)
     np.testing.assert_allclose(s.joint_position_rad, svh.joint_positions_from_channels(s.channel_position_rad))
@@ -134,10 +133,10 @@ def test_each_fault_is_counted_and_dropped_and_feedback_stays_true(homed, kind, 
     drv.write(HandCommand(channel_target_rad=np.full(9, 0.3)))
     before = _dropped(drv.counters(), *counters)
     emu.inject(kind, 3)
-    assert _wait_for(lambda: emu.faults[kind] == 0)
-    assert _wait_for(lambda: _dropped(drv.counters(), *counters) - before >= at_least, 1.0), drv.counters()
+    assert wait_for(lambda: emu.faults[kind] == 0)
+    assert wait_for(lambda: _dropped(drv.counters(), *counters) - before >= at_least, 1.0), drv.counters()
     # The stream went on: feedback is fresh and equals the device's true positions.
-    assert _wait_for(lambda: np.allclose(drv.read().channel_position_rad, 0.3, atol=2e-3))
+    assert wait_for(lambda: np.allclose(drv.read().channel_position_rad, 0.3, atol=2e-3))
     s = drv.read()
     np.testing.assert_allclose(s.channel_position_rad, drv.tick_map.to_rad(emu.device.plant.position_ticks), atol=1e-3)
 
@@ -145,7 +144,7 @@ def test_each_fault_is_counted_and_dropped_and_feedback_stays_true(homed, kind, 
 def test_a_device_that_stops_answering_is_reported_and_the_hand_holds(homed):
     drv, emu = homed
     drv.write(HandCommand(channel_target_rad=np.full(9, 0.2)))
-    assert _wait_for(lambda: np.allclose(drv.read().channel_position_rad, 0.2, atol=2e-3))
+    assert wait_for(lambda: np.allclose(drv.read().channel_position_rad, 0.2, atol=2e-3))
     emu.stop_answering()
     t0 = time.perf_counter()
     with pytest.raises(ConnectionLostError, match="no valid feedback for 300 ms"):
@@ -158,7 +157,7 @@ def test_a_device_that_stops_answering_is_reported_and_the_hand_holds(homed):
     held = emu.device.target_ticks.copy()
     np.testing.assert_array_equal(held, drv.tick_map.to_ticks(np.full(9, 0.2)))  # holds the last target
     emu.resume()
-    assert _wait_for(lambda: _reads(drv))  # the stream recovers by itself
+    assert wait_for(lambda: _reads(drv))  # the stream recovers by itself
 
 
 def _reads(drv) -> bool:
@@ -172,7 +171,7 @@ def _reads(drv) -> bool:
 def test_a_device_that_disappears_raises_and_disconnect_does_not_hang(homed):
     drv, emu = homed
     emu.disappear()
-    assert _wait_for(lambda: drv.link.lost_reason is not None, 2.0)
+    assert wait_for(lambda: drv.link.lost_reason is not None, 2.0)
     with pytest.raises(ConnectionLostError, match="port closed or device gone"):
         drv.read()
     t0 = time.perf_counter()

@@ -2,7 +2,6 @@
 ``udp_multicast`` bus: states, torques, clipping, and every fault; nothing may hang."""
 
 import random
-import socket
 import time
 
 import can
@@ -16,34 +15,22 @@ from hardware.registry import open_exo_driver
 from hardware.types import ExoCommand
 from hardware.uhex_can import UHexCanConfig, UHexCanExo, UHexEmulator, codec
 from sim_backend.sim_exo import SimExo
+from tests.device_helpers import free_udp_port, wait_for
 
 pytestmark = pytest.mark.timeout(60)
 
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("", 0))
-        return s.getsockname()[1]
 
 
 def _bus_args() -> dict:
     """A multicast group and port of this test only (other tests run at the same time)."""
     return dict(channel=f"239.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}",
-                udp_port=_free_udp_port())
+                udp_port=free_udp_port())
 
 
 def _config(bus: dict, **kw) -> UHexCanConfig:
     return UHexCanConfig(interface="udp_multicast", heartbeat_timeout_s=0.4,
                          state_timeout_s=0.4, connect_timeout_s=2.0, **bus, **kw)
 
-
-def _wait_for(pred, timeout_s: float = 3.0) -> bool:
-    t_end = time.perf_counter() + timeout_s
-    while time.perf_counter() < t_end:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return False
 
 
 @pytest.fixture
@@ -86,7 +73,7 @@ def test_torques_beyond_the_limits_are_clipped_and_reported(pair):
     applied = drv.write(ExoCommand(motor_torque_nm=[0.9, 0.0, -0.45, 0.2, 0.0]))
     assert applied.clipped.tolist() == [True, False, True, False, False]
     np.testing.assert_allclose(applied.values, [0.4, 0.0, -0.4, 0.2, 0.0])
-    assert _wait_for(lambda: np.allclose(emu.torque_nm, applied.values, atol=5e-4))
+    assert wait_for(lambda: np.allclose(emu.torque_nm, applied.values, atol=5e-4))
 
 
 @pytest.mark.parametrize("kind, reason", [
@@ -96,8 +83,8 @@ def test_torques_beyond_the_limits_are_clipped_and_reported(pair):
 def test_each_bad_frame_is_counted_and_dropped_and_states_stay_true(pair, kind, reason):
     drv, emu = pair
     emu.inject(kind, 3)
-    assert _wait_for(lambda: emu.faults[kind] == 0)
-    assert _wait_for(lambda: drv.rejects.get(reason, 0) >= (1 if kind == "out_of_order" else 3))
+    assert wait_for(lambda: emu.faults[kind] == 0)
+    assert wait_for(lambda: drv.rejects.get(reason, 0) >= (1 if kind == "out_of_order" else 3))
     s = drv.read()  # fresh: the next samples came through
     np.testing.assert_allclose(s.joint_position_rad, emu.plant.read().joint_position_rad, atol=0.05)
 
@@ -106,7 +93,7 @@ def test_a_device_fault_zeroes_the_torque_raises_and_clears_on_home(pair):
     drv, emu = pair
     _keep_commanding(drv, np.full(5, 0.2), 0.1)
     emu.raise_fault(code=1, actuators=0b00100)
-    assert _wait_for(lambda: drv.fault is not None)
+    assert wait_for(lambda: drv.fault is not None)
     with pytest.raises(DeviceFaultError, match="OVERCURRENT on Middle_Actuator"):
         drv.read()
     with pytest.raises(DeviceFaultError):
@@ -129,9 +116,9 @@ def test_a_device_that_stops_answering_is_reported_and_a_silent_host_gets_zero_t
             time.sleep(0.005)
     assert time.perf_counter() - t0 < 1.5
     # The host stopped commanding: the device zeroes the torque after its command timeout.
-    assert _wait_for(lambda: not emu.applied_nm.any(), 1.0) and emu.command_timeouts >= 1
+    assert wait_for(lambda: not emu.applied_nm.any(), 1.0) and emu.command_timeouts >= 1
     emu.resume()
-    assert _wait_for(lambda: _reads(drv))
+    assert wait_for(lambda: _reads(drv))
 
 
 def _reads(drv) -> bool:
@@ -145,11 +132,11 @@ def _reads(drv) -> bool:
 def test_a_device_that_disappears_and_a_bus_that_goes_down_are_clear_errors(pair):
     drv, emu = pair
     emu.disappear()
-    assert _wait_for(lambda: not _reads(drv), 1.0)
+    assert wait_for(lambda: not _reads(drv), 1.0)
     with pytest.raises(ConnectionLostError, match="no (heartbeat|complete state)"):
         drv.read()
     drv.bus.shutdown()  # our side of the bus goes down
-    assert _wait_for(lambda: drv.lost_reason is not None, 1.0)
+    assert wait_for(lambda: drv.lost_reason is not None, 1.0)
     with pytest.raises(ConnectionLostError, match="bus down"):
         drv.write(ExoCommand(motor_torque_nm=np.zeros(5)))
     t0 = time.perf_counter()
@@ -170,13 +157,13 @@ def test_the_emulator_rejects_a_torque_command_with_a_bad_crc(pair):
     _keep_commanding(drv, np.full(5, 0.1), 0.05)
     fid, data = codec.encode(codec.TORQUE_CMD, {**dict.fromkeys(codec.TORQUE_SIGNALS, 0.3), "Counter": 1})
     drv.bus.send(can.Message(arbitration_id=fid, data=data[:7] + bytes([data[7] ^ 0x55]), is_extended_id=False))
-    assert _wait_for(lambda: emu.rejects["crc"] == 1)
+    assert wait_for(lambda: emu.rejects["crc"] == 1)
     assert not np.allclose(emu.torque_nm, 0.3)
 
 
 def test_joint_velocities_follow_a_moving_operator():
     bus = _bus_args()
-    with UHexEmulator(SimExo(program="power_sphere"), state_hz=200, **bus) as emu:
+    with UHexEmulator(SimExo(program="power_sphere"), state_hz=200, **bus):
         drv = UHexCanExo(_config(bus))
         drv.connect()
         drv.home()

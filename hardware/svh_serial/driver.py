@@ -38,9 +38,15 @@ from hardware.svh_serial import protocol as p
 from hardware.svh_serial.framing import Frame
 from hardware.svh_serial.homing import DEFAULT_HOME, HomeSettings, TickMap
 from hardware.svh_serial.homing_run import SvhHoming
-from hardware.svh_serial.link import BAUDRATE, SerialLink, ReplyTimeoutError
+from hardware.svh_serial.link import BAUDRATE, ReplyTimeoutError, SerialLink
 from hardware.svh_serial.protocol import Cmd
-from hardware.types import Applied, HandCommand, HandState, checked_vector, clip_to_range
+from hardware.types import (
+    Applied,
+    HandCommand,
+    HandState,
+    checked_vector,
+    clip_to_range,
+)
 
 log = logging.getLogger(__name__)
 

@@ -30,7 +30,13 @@ from dataclasses import dataclass
 import serial
 
 from hardware.errors import ConnectionLostError, HardwareError
-from hardware.svh_serial.framing import Frame, FrameParser, IndexCounter, encode_frame, make_address
+from hardware.svh_serial.framing import (
+    Frame,
+    FrameParser,
+    IndexCounter,
+    encode_frame,
+    make_address,
+)
 
 log = logging.getLogger(__name__)
 

@@ -91,8 +91,20 @@ def unpack_target(payload: bytes) -> int:
 
 
 # ---------------------------------------------------------------------- settings
+class _TenFloats:
+    """10 float32 in field order (both settings payloads)."""
+
+    def pack(self) -> bytes:
+        return struct.pack("<10f", *astuple(self))
+
+    @classmethod
+    def unpack(cls, payload: bytes):
+        _need(payload, 40, cls.__name__)
+        return cls(*struct.unpack_from("<10f", payload))
+
+
 @dataclass(frozen=True)
-class PositionSettings:
+class PositionSettings(_TenFloats):
     """Position controller of one channel: target range ``wmn..wmx`` [ticks], largest step
     ``dwmx`` [ticks per time base], ``ky``, time base ``dt`` [s], integrator limits, PID."""
 
@@ -107,17 +119,9 @@ class PositionSettings:
     ki: float
     kd: float
 
-    def pack(self) -> bytes:
-        return struct.pack("<10f", *astuple(self))
-
-    @classmethod
-    def unpack(cls, payload: bytes) -> PositionSettings:
-        _need(payload, 40, "position settings")
-        return cls(*struct.unpack_from("<10f", payload))
-
 
 @dataclass(frozen=True)
-class CurrentSettings:
+class CurrentSettings(_TenFloats):
     """Current controller of one channel: current limits ``wmn..wmx`` [mA], ``ky``, ``dt``
     [s], integrator limits, PI, PWM duty limits ``umn..umx`` (±255)."""
 
@@ -131,14 +135,6 @@ class CurrentSettings:
     ki: float
     umn: float
     umx: float
-
-    def pack(self) -> bytes:
-        return struct.pack("<10f", *astuple(self))
-
-    @classmethod
-    def unpack(cls, payload: bytes) -> CurrentSettings:
-        _need(payload, 40, "current settings")
-        return cls(*struct.unpack_from("<10f", payload))
 
 
 @dataclass(frozen=True)

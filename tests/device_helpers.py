@@ -1,0 +1,27 @@
+"""Helpers of the device driver tests: polling with a deadline, a UDP port of one's own."""
+
+import socket
+import time
+
+
+def wait_for(pred, timeout_s: float = 3.0) -> bool:
+    """Poll ``pred`` every 5 ms until it is true (True) or ``timeout_s`` passed (False)."""
+    t_end = time.perf_counter() + timeout_s
+    while time.perf_counter() < t_end:
+        if pred():
+            return True
+        time.sleep(0.005)
+    return False
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        return s.getsockname()[1]
+
+
+def free_endpoint() -> str:
+    """A Zenoh TCP endpoint on a free loopback port."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
