@@ -16,7 +16,7 @@ from exograsp import __version__
 
 COMMAND_MODULES: tuple[str, ...] = (
     "exograsp.node_cli",
-    "exograsp.teleop_cli",
+    "exograsp.spec_cli",
     "exograsp.session_cli",
     "recordings.cli",
     "sim_backend.cli",

@@ -132,6 +132,7 @@ def _record(args: argparse.Namespace) -> int:
 
     from recordings.recorder import Recorder, RecorderConfig, new_session_id
     from teleop.bus import ZenohBus, bus_config_from_args
+    from teleop.bus.handshake import Announcer
 
     session_id = args.session_id or new_session_id()
     path = args.out / f"{session_id}.mcap"
@@ -145,6 +146,8 @@ def _record(args: argparse.Namespace) -> int:
     with ZenohBus(bus_config_from_args(args)) as bus:
         recorder = Recorder(bus, path, metadata, urdf=args.urdf, session_id=session_id,
                             config=config, force=args.force)
+        # subscribed: say so on the bus (with what reached us) until a session acknowledges it
+        announcer = Announcer(bus, "recorder", lambda: {"seen": {k: c.received for k, c in recorder.stats().items()}})
         print(f"recording to {path} (Ctrl-C to stop)", flush=True)
         t0 = time.monotonic()
         with tqdm(total=args.duration, unit="s", desc="record", disable=args.duration is None) as bar:
@@ -157,6 +160,7 @@ def _record(args: argparse.Namespace) -> int:
                 if recorder.error is not None:
                     print(f"error: the recorder stopped writing: {recorder.error}", file=sys.stderr)
                     break
+        announcer.close()
         stats = recorder.close()
     print(f"{path}:")
     print(f"  {'topic':<34} {'received':>9} {'written':>9} {'dropped':>9} {'rejected':>9}")

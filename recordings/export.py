@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
 
-import numpy as np
 
 from recordings.errors import RecordingError
 from recordings.mcap_writer import ensure_new_output

@@ -111,7 +111,18 @@ class VirtualOperator:
         self._i = self._vec(cfg.inertia_kg_m2, "inertia_kg_m2")
         self.library = library or PostureLibrary()
         self.program = load_program(program, self.library) if isinstance(program, str) else program
+        self.waiting = False
         self.reset(t0_s)
+
+    def wait(self) -> None:
+        """Rest in the start posture, the program held, until ``start()`` (a session starts
+        the operator once every recorder listens)."""
+        self.waiting = True
+
+    def start(self) -> None:
+        """Begin the program now (its first rest phase counts from here)."""
+        self.waiting = False
+        self._phase_t0 = self.t_s
 
     @staticmethod
     def _vec(v, what: str) -> np.ndarray:
@@ -195,6 +206,8 @@ class VirtualOperator:
         return n
 
     def _update_intention(self) -> None:
+        if self.waiting:
+            return
         el = self.t_s - self._phase_t0
         s = _min_jerk(el / self._phase_len_s) if self._phase_len_s > 0 else 1.0
         ep = self._ep

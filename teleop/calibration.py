@@ -89,7 +89,8 @@ _OPERATOR_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 def toml_value(value) -> str:
     """A Python value (str, bool, int, float, sequence of those) as a TOML literal."""
     if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        text = value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n").replace("\t", "\\t")
+        return '"' + text + '"'
     if isinstance(value, (bool, np.bool_)):
         return "true" if value else "false"
     if isinstance(value, (int, np.integer)):

@@ -10,7 +10,7 @@ from pathlib import Path
 from hardware import uhex
 from hardware.clock import Clock
 from teleop.bus import codec, topics
-from teleop.calibration import Calibration, CalibrationRecorder, GuidedCalibration
+from teleop.calibration import Calibration, CalibrationConfig, CalibrationRecorder, GuidedCalibration
 from teleop.errors import CalibrationError
 from teleop.mapping import MappingConfig, fit_thumb_coefficients, thumb_fit_data
 
@@ -20,9 +20,9 @@ class CalibrationCollector:
     bus: ``start()``, then ``done()`` once the routine's time has passed, then
     ``result(operator)`` → ``(Calibration, MappingConfig)`` with the thumb mapping fitted."""
 
-    def __init__(self, bus, clock: Clock) -> None:
+    def __init__(self, bus, clock: Clock, config: CalibrationConfig | None = None) -> None:
         self.clock = clock
-        self.recorder = CalibrationRecorder()
+        self.recorder = CalibrationRecorder(config)
         self.guide = GuidedCalibration(self.recorder)
         self.samples = 0
         #: Samples that could not be used (undecodable, wrong size, NaN), per topic.

@@ -461,7 +461,7 @@ def test_sim_hand_node_process_publishes_obeys_and_survives_bad_commands():
 def test_exo_and_hand_node_processes_share_the_bus():
     endpoint = _free_endpoint()
     hand = _start_node("hand", "--driver", "sim", "--listen", endpoint)
-    # --no-passivity (exograsp.teleop_cli): the port passes the commanded torque through unchanged.
+    # --no-passivity (teleop.passivity.enabled = false): the port passes the commanded torque through unchanged.
     exo = _start_node("exo", "--driver", "sim", "--connect", endpoint, "--no-passivity")
     listener = _Listener([endpoint])
     try:
@@ -495,8 +495,8 @@ def test_exo_and_hand_node_processes_share_the_bus():
 @pytest.mark.parametrize("argv, message", [
     (["hand", "--driver", "nosuch"], "no hand driver named 'nosuch'; valid names: sim"),
     (["hand", "--driver", "sim", "--object", "teapot"], "unknown object 'teapot'"),
-    (["hand", "--driver", "sim", "--option", "port=/dev/ttyUSB0"], "does not take port"),
-    (["hand", "--driver", "sim", "--option", "novalue"], "KEY=VALUE"),
+    (["hand", "--set", "hand.options.port=\"/dev/ttyUSB0\""], "hand.options.port: unknown key"),
+    (["hand", "--set", "novalue"], "KEY=VALUE"),
     (["hand", "--driver", "sim", "--publish-hz", "300"], "must divide"),
 ])
 def test_node_cli_errors_are_one_clear_line(argv, message, capsys):
@@ -522,17 +522,14 @@ class ConfigurableExoTestDouble(ExoTestDouble):
         self.config, self.gain = config or DoubleConfig(), gain
 
 
-def test_driver_options_go_to_the_constructor_or_its_config():
-    import argparse
+def test_a_drivers_options_are_its_config_dataclass_typed_and_checked():
+    from exograsp.spec import SpecError
+    from exograsp.spec_io import build, driver_options_class
 
-    from exograsp.node_cli import driver_kwargs
-
-    clock = SimClock()
-    args = argparse.Namespace(driver="double", option=["seed=3", "gain=0.5"], program="wave")
-    kw = driver_kwargs(args, ConfigurableExoTestDouble, clock)
-    assert kw == {"gain": 0.5, "config": DoubleConfig(seed=3, program="wave"), "clock": clock}
-    drv = ConfigurableExoTestDouble(**kw)
-    assert drv.config.program == "wave" and drv.clock is clock
-    args.option = ["colour=red"]
-    with pytest.raises(TeleopError, match="does not take colour; it takes: gain, program, seed"):
-        driver_kwargs(args, ConfigurableExoTestDouble, clock)
+    assert driver_options_class(ConfigurableExoTestDouble) is DoubleConfig
+    assert driver_options_class(ExoTestDouble) is None
+    assert build(DoubleConfig, {"seed": 3, "program": "wave"}, "exo.options") == DoubleConfig(3, "wave")
+    with pytest.raises(SpecError, match=r"exo.options.colour: unknown key; valid keys of \[exo.options\]: seed, program"):
+        build(DoubleConfig, {"colour": "red"}, "exo.options")
+    with pytest.raises(SpecError, match="exo.options.seed: expected an integer, got 'x'"):
+        build(DoubleConfig, {"seed": "x"}, "exo.options")

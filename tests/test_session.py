@@ -14,11 +14,13 @@ import time
 import numpy as np
 import pytest
 
+from exograsp.paths import calibration_path
+from exograsp.session import RealtimeSession
+from exograsp.sim_scenario import virtual_calibration
+from exograsp.spec_io import load_spec
+from recordings.recorder import new_session_id
 from teleop.bus import topics
-from exograsp.session import SessionConfig
 from teleop.operator_calibration import save_calibration
-
-from exograsp.session_cli import realtime_session, virtual_calibration
 
 pytestmark = pytest.mark.slow
 
@@ -26,17 +28,18 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def calibration_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("calibration")
-    c = SessionConfig(calibration_dir=str(d))
-    save_calibration(c.calibration_path(), *virtual_calibration(c))
+    c = load_spec(values={"operator.calibration_dir": str(d)})
+    save_calibration(calibration_path(c), *virtual_calibration(c))
     return d
 
 
 def test_killing_the_exo_node_holds_the_hand_and_zeroes_the_feedback(tmp_path, calibration_dir):
     from recordings.reader import Recording
 
-    config = SessionConfig(calibration_dir=str(calibration_dir), duration_s=7.0, object_name="glass")
+    config = load_spec(values={"operator.calibration_dir": str(calibration_dir), "session.duration_s": 7.0,
+                               "scenario.object.name": "glass"})
     out = io.StringIO()
-    session = realtime_session(config, tmp_path, status_stream=out)
+    session = RealtimeSession(config, out_dir=tmp_path, session_id=new_session_id(), status_stream=out)
     killed = {}
 
     def on_tick(t_s, s) -> None:

@@ -11,10 +11,11 @@ from hardware import svh, uhex
 from teleop.bus import codec, topics
 from teleop.calibration import Calibration
 from teleop.runner import run_lockstep
-from exograsp.session import SessionConfig
 from teleop.operator_calibration import load_calibration
 
-from exograsp.session_cli import lockstep_session
+from exograsp.lockstep import LockstepSession as lockstep_session
+from exograsp.spec import SpecError
+from exograsp.spec_io import load_spec
 
 FLEX = [i for i, n in enumerate(uhex.JOINT_NAMES) if n.endswith("Flexion") and not n.startswith("Thumb_CMC")]
 GRASP_S = 3.5
@@ -24,18 +25,24 @@ GRASP_S = 3.5
 def calibration_dir(tmp_path_factory):
     """One calibration routine for the whole module (the first session performs it)."""
     d = tmp_path_factory.mktemp("calibration")
-    config = SessionConfig(calibration_dir=str(d), duration_s=0.2)
+    config = load_spec(values={"operator.calibration_dir": str(d), "session.duration_s": 0.2})
     with lockstep_session(config) as s:
         assert s.calibrated_now
         s.run()
     return d
 
 
-def _session(calibration_dir, **kw) -> SessionConfig:
+#: The old SessionConfig keyword → its spec key.
+_KEYS = {"duration_s": "session.duration_s", "seed": "session.seed", "object_name": "scenario.object.name",
+         "passivity": "teleop.passivity.enabled"}
+
+
+def _session(calibration_dir, **kw):
     teleop = kw.pop("teleop", {})
     kw.setdefault("duration_s", GRASP_S)
-    c = SessionConfig(calibration_dir=str(calibration_dir), **kw)
-    return c.with_teleop(**teleop) if teleop else c
+    values = {"operator.calibration_dir": str(calibration_dir), **{_KEYS[k]: v for k, v in kw.items()},
+              **{f"teleop.{k}": v for k, v in teleop.items()}}
+    return load_spec(values=values)
 
 
 _RUNS: dict = {}
@@ -171,8 +178,8 @@ def test_bad_messages_and_configs_are_rejected_clearly():
 
     with pytest.raises(TeleopError, match="rate_hz"):
         TeleopNodeConfig(rate_hz=2000.0)
-    with pytest.raises(TeleopError, match="valid keys: duration_s"):
-        SessionConfig.from_dict({"duraton_s": 3})
+    with pytest.raises(SpecError, match=r"session.duraton_s: unknown key; valid keys of \[session\]: duration_s"):
+        load_spec(values={"session.duraton_s": 3})
     clock, bus = SimClock(), LocalBus()
     node = TeleopNode(bus, clock)
     exo = bus.publisher(topics.EXO_JOINT_STATES)

@@ -35,6 +35,8 @@ RENDERING = "exograsp/teleop/rendering"
 FEEDBACK = "exograsp/teleop/feedback"
 STATUS = "exograsp/teleop/status"
 EVENTS = "exograsp/session/events"
+READY = "exograsp/session/ready"
+CONTROL = "exograsp/session/control"
 OBJECT_POSE = "exograsp/sim/object_pose"
 WRIST_POSE = "exograsp/sim/wrist_pose"
 
@@ -101,6 +103,11 @@ _SPECS = (
               "teleop status, one JSON object (counters, phase, rates)", **_MONITOR),
     TopicSpec(EVENTS, STRING, 0.0,
               'session events, one JSON object {"kind", "stamp_s", "episode", ...}', **_EVENT),
+    TopicSpec(READY, STRING, 0.0,
+              'start-up handshake, one JSON object {"node", "event": "ready", "configs", "seen"} '
+              "repeated until the session acknowledges it", **_EVENT),
+    TopicSpec(CONTROL, STRING, 0.0,
+              'session to nodes, one JSON object: {"ack": [node, ...]} or {"start_operator": true}', **_EVENT),
     TopicSpec(OBJECT_POSE, POSE_STAMPED, STATE_RATE_HZ,
               "simulated object pose in the world frame [m]", **_MONITOR),
     TopicSpec(WRIST_POSE, POSE_STAMPED, STATE_RATE_HZ,
