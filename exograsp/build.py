@@ -23,13 +23,10 @@ from hardware import uhex
 from hardware.uhex_kinematics import UHexKinematics
 from sim_backend.errors import SimError
 from teleop.calibration import Calibration
-from teleop.force_reflection import ForceReflection
-from teleop.mapping import JointMapping
 from teleop.nodes import ExoNode, ExoNodeConfig, HandNode, HandNodeConfig
 from teleop.nodes.node import Node, every_n_cycles
-from teleop.nodes.ports import OperatorEvents, PassivityPort
-from teleop.nullspace import NullSpaceSolver
-from teleop.operator_calibration import load_calibration
+from teleop.nodes.ports import PassivityPort
+from exograsp.operator_calibration import load_calibration
 from teleop.passivity import PassivityController
 from teleop.teleop_node import TeleopLaws, TeleopNode, TeleopNodeConfig
 
@@ -43,7 +40,7 @@ class Built:
 
     nodes: dict[str, Node] = field(default_factory=dict)
     port: PassivityPort | None = None
-    operator_events: OperatorEvents | None = None
+    operator_events: sim_scenario.OperatorEvents | None = None
     extras: list = field(default_factory=list)
 
     @property
@@ -139,7 +136,7 @@ def _build_exo(spec: SessionSpec, bus, clock, built: Built) -> None:
     every = every_n_cycles(e.rate_hz, p.publish_hz, "teleop.passivity.publish_hz")
     built.port = PassivityPort(PassivityController(1.0 / e.rate_hz, uhex.N_ACTUATORS, p.law_config()), bus, clock, every)
     built.nodes["exo"] = ExoNode(driver, bus, clock, base_config(e, ExoNodeConfig), port_controller=built.port)
-    built.operator_events = OperatorEvents.for_driver(driver, bus, clock)
+    built.operator_events = sim_scenario.OperatorEvents.for_driver(driver, bus, clock)
     if built.operator_events is not None:
         built.extras.append(built.operator_events.poll)
 
@@ -169,9 +166,6 @@ def _build_teleop(spec: SessionSpec, bus, clock, calibration: Calibration | None
         else:
             log.warning("no calibration of operator %r at %s: using nominal joint ranges", spec.operator.id, path)
             calibration = Calibration.nominal()
-    kinematics = UHexKinematics()
-    mapping = JointMapping(calibration, t.mapping)
-    reflection = replace(t.force_reflection, gain=tuple(g * t.feedback_gain for g in t.force_reflection.gain))
-    laws = TeleopLaws(mapping, ForceReflection(mapping.jacobian(), reflection), NullSpaceSolver(t.nullspace))
-    return TeleopNode(bus, clock, base_config(t, TeleopNodeConfig), laws=laws, kinematics=kinematics)
+    laws = TeleopLaws.default(calibration, t.mapping, t.force_reflection, t.nullspace, feedback_gain=t.feedback_gain)
+    return TeleopNode(bus, clock, base_config(t, TeleopNodeConfig), laws=laws, kinematics=UHexKinematics())
 

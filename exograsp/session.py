@@ -34,7 +34,7 @@ from teleop.bus.handshake import ReadyBoard
 from teleop.calibration import Calibration, toml_value
 from teleop.errors import TeleopError
 from teleop.mapping import MappingConfig
-from teleop.operator_calibration import CalibrationCollector, load_calibration, save_calibration
+from exograsp.operator_calibration import CalibrationCollector, load_calibration, save_calibration
 
 log = logging.getLogger(__name__)
 

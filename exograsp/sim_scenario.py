@@ -7,7 +7,8 @@
   posture variations drawn with the program's seed + the session seed (``seeded_operator``);
 - when the operator has no stored calibration it performs the calibration routine in
   lockstep, worn in a sim exo (``virtual_calibration``, ``CalibrationScript``);
-- the passivity damping is capped per port from the operator's inertias (``sim_damping_caps``).
+- the passivity damping is capped per port from the operator's inertias (``sim_damping_caps``);
+- the operator's events reach EVENTS and it starts on the session's word (``OperatorEvents``).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from dataclasses import replace
 import numpy as np
 
 from hardware import uhex
-from hardware.clock import SimClock
+from hardware.clock import Clock, SimClock
 from hardware.uhex_kinematics import HUMAN_LOWER_RAD, HUMAN_UPPER_RAD, UHexKinematics
 from sim_backend import cli as sim_cli
 from sim_backend.objects import make_object
@@ -26,10 +27,10 @@ from sim_backend.scene import SceneConfig, palm_down_quat_wxyz
 from sim_backend.sim_exo import SimExo
 from sim_backend.sim_hand import SimHandConfig
 from sim_backend.virtual_operator import OperatorConfig, VirtualOperator
-from teleop.bus import LocalBus
+from teleop.bus import LocalBus, codec, topics
 from teleop.calibration import CalibrationRecorder, GuidedCalibration
 from teleop.nodes import ExoNode, ExoNodeConfig
-from teleop.operator_calibration import CalibrationCollector
+from exograsp.operator_calibration import CalibrationCollector
 from teleop.passivity import damping_cap_nm_s_rad
 from teleop.runner import run_lockstep
 
@@ -52,6 +53,53 @@ def seeded_operator(program: str, seed: int) -> VirtualOperator:
 def sim_exo(program: str, seed: int, clock) -> SimExo:
     """The SimExo worn by ``seeded_operator(program, seed)``."""
     return SimExo(operator=seeded_operator(program, seed), clock=clock)
+
+
+# --------------------------------------------------------------------------- the operator's link
+class OperatorEvents:
+    """The virtual operator's link to the session: forwards its session events
+    (``pop_events()``) to EVENTS, with ``stamp_s`` on the node's clock and ``source:
+    "operator"``; holds its program (``operator.wait()``) until the session sends
+    ``{"start_operator": true}`` on CONTROL, then starts it and answers
+    ``{"node": "operator", "event": "started"}`` on READY. Call ``poll()`` every cycle
+    (the start is applied there, in the node's thread)."""
+
+    def __init__(self, operator, bus, clock: Clock) -> None:
+        self.operator, self.clock = operator, clock
+        self._pub = bus.publisher(topics.EVENTS)
+        self._ready_pub = bus.publisher(topics.READY)
+        self.published: list[dict] = []
+        self._start_requests = 0
+        self._answered = 0
+        operator.wait()
+        self._sub = bus.subscribe(topics.CONTROL, self._on_control)
+
+    @classmethod
+    def for_driver(cls, driver, bus, clock: Clock) -> "OperatorEvents | None":
+        operator = getattr(driver, "operator", None)
+        if operator is None or not hasattr(operator, "pop_events"):
+            return None
+        return cls(operator, bus, clock)
+
+    def _on_control(self, key: str, payload: bytes) -> None:
+        msg = codec.json_from_payload(payload)
+        if isinstance(msg, dict) and msg.get("start_operator"):
+            self._start_requests += 1
+
+    def poll(self, k: int = 0) -> None:
+        if self._start_requests > self._answered:  # each request is answered (one may be lost)
+            self._answered = self._start_requests
+            if self.operator.waiting:
+                self.operator.start()
+            self._ready_pub.put(codec.json_payload({"node": "operator", "event": "started",
+                                                    "stamp_s": round(self.clock.now_s(), 6)}))
+        for event in self.operator.pop_events():
+            event = {"stamp_s": round(self.clock.now_s(), 6), "source": "operator", **event}
+            self.published.append(event)
+            self._pub.put(codec.json_payload(event, default=float))
+
+    def close(self) -> None:
+        self._sub.close()
 
 
 # --------------------------------------------------------------------------- simulated wrist

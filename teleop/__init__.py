@@ -5,63 +5,29 @@ nodes, real time and lockstep) live in the app layer ``exograsp``."""
 
 import importlib as _importlib
 
-#: Public names, imported on first use so that ``import teleop.passivity`` (a pure law)
-#: does not pull in Zenoh or rosbags: name -> module.
-_LAZY: dict[str, str] = {
-    # bus, codec, timing, nodes
-    "BusConfig": "teleop.bus.transport",
-    "LocalBus": "teleop.bus.transport",
-    "ZenohBus": "teleop.bus.transport",
-    "add_bus_arguments": "teleop.bus.transport",
-    "bus_config_from_args": "teleop.bus.transport",
-    "TOPICS": "teleop.bus.topics",
-    "TopicSpec": "teleop.bus.topics",
-    "RateLimiter": "teleop.rate",
-    "Watchdog": "teleop.watchdog",
-    "HandNode": "teleop.nodes",
-    "HandNodeConfig": "teleop.nodes",
-    "ExoNode": "teleop.nodes",
-    "ExoNodeConfig": "teleop.nodes",
-    "run_lockstep": "teleop.runner",
-    "run_realtime": "teleop.runner",
-    # teleop node and sessions
-    "TeleopNode": "teleop.teleop_node",
-    "TeleopNodeConfig": "teleop.teleop_node",
-    "TeleopLaws": "teleop.teleop_node",
-    "PassivityPort": "teleop.nodes.ports",
-    "OperatorEvents": "teleop.nodes.ports",
-    "CalibrationCollector": "teleop.operator_calibration",
-    # control laws (pure numpy)
-    "Calibration": "teleop.calibration",
-    "CalibrationRecorder": "teleop.calibration",
-    "GuidedCalibration": "teleop.calibration",
-    "JointMapping": "teleop.mapping",
-    "MappingConfig": "teleop.mapping",
-    "fit_thumb_coefficients": "teleop.mapping",
-    "FilterConfig": "teleop.filters",
-    "TargetFilter": "teleop.filters",
-    "ForceReflection": "teleop.force_reflection",
-    "ForceReflectionConfig": "teleop.force_reflection",
-    "NullSpaceSolver": "teleop.nullspace",
-    "NullSpaceConfig": "teleop.nullspace",
-    "PassivityController": "teleop.passivity",
-    "PassivityConfig": "teleop.passivity",
-    "damping_cap_nm_s_rad": "teleop.passivity",
-    "CalibrationError": "teleop.errors",
-    "TeleopConfigError": "teleop.errors",
-    "TeleopError": "teleop.errors",
-    "CodecError": "teleop.errors",
-    "BusError": "teleop.errors",
+#: Public names by module, imported on first use so that ``import teleop.passivity`` (a
+#: pure law) does not pull in Zenoh or rosbags.
+_PUBLIC: dict[str, str] = {
+    "teleop.bus.transport": "BusConfig LocalBus ZenohBus add_bus_arguments bus_config_from_args",
+    "teleop.bus.topics": "TOPICS TopicSpec",
+    "teleop.rate": "RateLimiter", "teleop.watchdog": "Watchdog", "teleop.runner": "run_lockstep run_realtime",
+    "teleop.nodes": "HandNode HandNodeConfig ExoNode ExoNodeConfig",
+    "teleop.nodes.ports": "PassivityPort",
+    "teleop.teleop_node": "TeleopNode TeleopNodeConfig TeleopLaws",
+    "teleop.calibration": "Calibration CalibrationRecorder GuidedCalibration",
+    "teleop.mapping": "JointMapping MappingConfig fit_thumb_coefficients",
+    "teleop.filters": "FilterConfig TargetFilter",
+    "teleop.force_reflection": "ForceReflection ForceReflectionConfig",
+    "teleop.nullspace": "NullSpaceSolver NullSpaceConfig",
+    "teleop.passivity": "PassivityController PassivityConfig damping_cap_nm_s_rad",
+    "teleop.errors": "CalibrationError TeleopConfigError TeleopError CodecError BusError",
+    # modules that moved into ``teleop.bus`` (``from teleop import codec`` keeps working)
+    "teleop.bus": "codec topics",
 }
-
-
-#: Modules that moved into ``teleop.bus`` (``from teleop import codec`` keeps working).
-_MOVED = {"codec": "teleop.bus.codec", "topics": "teleop.bus.topics"}
+_LAZY = {name: module for module, names in _PUBLIC.items() for name in names.split()}
 
 
 def __getattr__(name: str):
-    if name in _MOVED:
-        return _importlib.import_module(_MOVED[name])
     if name in _LAZY:
         return getattr(_importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'teleop' has no attribute {name!r}")

@@ -34,18 +34,20 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, fields, replace
-from pathlib import Path
 
 import numpy as np
 
 from hardware import svh, uhex
 from hardware.clock import Clock
-from hardware.config import dataclass_kwargs, read_toml_table
 from hardware.errors import HardwareError
 from hardware.uhex_kinematics import UHexKinematics
 from teleop.bus import codec, topics
+from teleop.calibration import Calibration
 from teleop.errors import TeleopConfigError, TeleopError
+from teleop.force_reflection import ForceReflection, ForceReflectionConfig
+from teleop.mapping import JointMapping, MappingConfig
 from teleop.nodes.node import JointCommandInbox, JointStatePublisher, Node
+from teleop.nullspace import NullSpaceConfig, NullSpaceSolver
 
 log = logging.getLogger(__name__)
 
@@ -60,7 +62,7 @@ class TeleopNodeConfig:
     - ``status_rate_hz``: STATUS rate (10 Hz).
     - ``feedback``: force reflection on (True) or off (hand commands only).
     - ``feedback_gain``: scale on every reflection gain (1.0 = the law's gains); applied
-      by ``TeleopLaws.default(feedback_gain=...)``.
+      by ``TeleopLaws.default(feedback_gain=...)``, which ``exograsp.build`` calls.
     - ``feedback_delay_s``: injected delay of the force path (0).
     - ``feedback_ramp_s``: after start-up and after every watchdog recovery the feedback
       fades in linearly over this time (1 s): the hand is still catching up with the
@@ -94,15 +96,6 @@ class TeleopNodeConfig:
         if not self.feedback_delay_s >= 0:
             raise TeleopConfigError(f"TeleopNodeConfig.feedback_delay_s: expected >= 0 s, got {self.feedback_delay_s!r}")
 
-    @classmethod
-    def from_dict(cls, data: dict) -> "TeleopNodeConfig":
-        return cls(**dataclass_kwargs(cls, data, error=TeleopConfigError))
-
-    @classmethod
-    def from_toml(cls, path: str | Path) -> "TeleopNodeConfig":
-        """The ``[teleop]`` table of a TOML file."""
-        return cls.from_dict(read_toml_table(path, "teleop", what="teleop node config", error=TeleopConfigError))
-
     def as_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
@@ -120,28 +113,19 @@ class TeleopLaws:
         self.mapping, self.reflection, self.solver = mapping, reflection, solver
 
     @classmethod
-    def default(cls, calibration=None, mapping_config=None, *, calibration_path=None, feedback_gain: float = 1.0,
-                actuator_limit_nm=None, reflection_config=None) -> "TeleopLaws":
-        """Laws for a calibration (or the file written by ``teleop.operator_calibration.save_calibration``;
-        neither: ``Calibration.nominal()``, logged). ``feedback_gain`` scales every
-        per-finger reflection gain (before the law's saturation)."""
-        from teleop.calibration import Calibration
-        from teleop.force_reflection import ForceReflection, ForceReflectionConfig
-        from teleop.mapping import JointMapping, MappingConfig
-        from teleop.nullspace import NullSpaceConfig, NullSpaceSolver
-
-        if calibration is None and calibration_path is not None:
-            calibration = Calibration.load(calibration_path)
-            mapping_config = MappingConfig.from_toml(calibration_path)
+    def default(cls, calibration: Calibration | None = None, mapping: MappingConfig | None = None,
+                reflection: ForceReflectionConfig | None = None, nullspace: NullSpaceConfig | None = None,
+                feedback_gain: float = 1.0) -> "TeleopLaws":
+        """The laws of these configs (defaults for None; no calibration: the nominal ranges,
+        with a warning). ``feedback_gain`` scales every per-finger reflection gain (before
+        the law's saturation)."""
         if calibration is None:
             log.warning("no operator calibration given: using nominal joint ranges")
             calibration = Calibration.nominal()
-        mapping = JointMapping(calibration, mapping_config or MappingConfig())
-        rc = reflection_config or ForceReflectionConfig()
+        joint_mapping = JointMapping(calibration, mapping or MappingConfig())
+        rc = reflection or ForceReflectionConfig()
         rc = replace(rc, gain=tuple(g * feedback_gain for g in rc.gain))
-        ns = NullSpaceConfig() if actuator_limit_nm is None else NullSpaceConfig(
-            actuator_limit_nm=tuple(float(x) for x in actuator_limit_nm))
-        return cls(mapping, ForceReflection(mapping.jacobian(), rc), NullSpaceSolver(ns))
+        return cls(joint_mapping, ForceReflection(joint_mapping.jacobian(), rc), NullSpaceSolver(nullspace))
 
     def hand_command(self, q14_rad: np.ndarray, dt_s: float) -> np.ndarray:
         """Filtered channel targets (9,) [rad] for operator joints q14 (14,) [rad]."""
@@ -177,8 +161,7 @@ class TeleopNode(Node):
         self.clock, self.bus, self._timer = clock, bus, timer
         self.period_s = 1.0 / c.rate_hz
         self.kinematics = kinematics or UHexKinematics()
-        self.laws = laws or TeleopLaws.default(feedback_gain=c.feedback_gain,
-                                               actuator_limit_nm=self.kinematics.actuator_limit_nm)
+        self.laws = laws or TeleopLaws.default(feedback_gain=c.feedback_gain)
         logger = logging.getLogger("teleop.teleop_node")
         self.exo = JointCommandInbox(bus, topics.EXO_JOINT_STATES, uhex.JOINT_FULL_NAMES, "position", clock,
                                      c.exo_timeout_s, logger)
@@ -369,7 +352,3 @@ class TeleopNode(Node):
         for inbox in (self.exo, self.hand):
             inbox.close()
 
-
-def with_overrides(config: TeleopNodeConfig, **overrides) -> TeleopNodeConfig:
-    """``config`` with the non-None ``overrides`` applied (for CLI flags)."""
-    return replace(config, **{k: v for k, v in overrides.items() if v is not None})

@@ -120,18 +120,21 @@ def test_local_matching_agrees_with_zenoh(expr_chunks, key_chunks):
 # ---------------------------------------------------------------- ZenohBus
 
 
-def test_config_validation_and_toml_table(tmp_path):
+def test_config_validation_and_the_specs_bus_table(tmp_path):
+    from exograsp.spec import SpecError
+    from exograsp.spec_io import load_spec
+
     with pytest.raises(BusError, match="needs a protocol"):
         BusConfig(connect=("127.0.0.1:7447",))
     with pytest.raises(BusError, match="peer, client, router"):
         BusConfig(mode="mesh")
-    with pytest.raises(BusError, match="unknown bus settings"):
-        BusConfig.from_dict({"endpoints": []})
-    c = BusConfig.from_dict({"connect": ["tcp/10.0.0.2:7447"], "mode": "client"})
-    assert c.connect == ("tcp/10.0.0.2:7447",) and c.mode == "client"
+    with pytest.raises(SpecError, match="bus.endpoints: unknown key; valid keys of .bus.: connect, listen, mode"):
+        load_spec(values={"bus.endpoints": []})
+    with pytest.raises(SpecError, match="bus: bus mode must be one of peer, client, router"):
+        load_spec(values={"bus.mode": "mesh"})
     path = tmp_path / "site.toml"
     path.write_text('[bus]\nlisten = ["tcp/0.0.0.0:7447"]\nmulticast_scouting = true\n')
-    assert BusConfig.from_toml(path) == BusConfig(listen=("tcp/0.0.0.0:7447",), multicast_scouting=True)
+    assert load_spec(path).bus == BusConfig(listen=("tcp/0.0.0.0:7447",), multicast_scouting=True)
 
 
 def test_bus_arguments_are_repeatable():

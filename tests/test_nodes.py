@@ -265,14 +265,18 @@ def test_exo_node_survives_a_non_finite_encoder_velocity_with_zero_torque():
     node.close()
 
 
-def test_node_configs_from_toml(tmp_path):
+def test_node_configs_from_the_spec(tmp_path):
+    from exograsp.spec import base_config
+    from exograsp.spec_io import load_spec
+
     path = tmp_path / "nodes.toml"
-    path.write_text("[hand_node]\nrate_hz = 500.0\npublish_hz = 100.0\n[exo_node]\ncommand_timeout_s = 0.02\n")
-    assert HandNodeConfig.from_toml(path) == HandNodeConfig(rate_hz=500.0, publish_hz=100.0)
-    assert ExoNodeConfig.from_toml(path).command_timeout_s == 0.02
-    path.write_text("[hand_node]\nrate = 5\n")
-    with pytest.raises(ValueError, match=r"\[hand_node\]: unknown keys \[.rate.\]"):
-        HandNodeConfig.from_toml(path)
+    path.write_text("[hand]\nrate_hz = 500.0\npublish_hz = 100.0\n[exo]\ncommand_timeout_s = 0.02\n")
+    spec = load_spec(path)
+    assert base_config(spec.hand, HandNodeConfig) == HandNodeConfig(rate_hz=500.0, publish_hz=100.0)
+    assert base_config(spec.exo, ExoNodeConfig).command_timeout_s == 0.02
+    path.write_text("[hand]\nrate = 5\n")
+    with pytest.raises(ValueError, match=r"hand.rate: unknown key; valid keys of \[hand\]: rate_hz"):
+        load_spec(path)
     with pytest.raises(ValueError, match="must divide"):
         HandNode(HandTestDouble(SimClock()), LocalBus(), SimClock(), HandNodeConfig(publish_hz=300.0))
 

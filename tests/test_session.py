@@ -20,7 +20,7 @@ from exograsp.sim_scenario import virtual_calibration
 from exograsp.spec_io import load_spec
 from recordings.recorder import new_session_id
 from teleop.bus import topics
-from teleop.operator_calibration import save_calibration
+from exograsp.operator_calibration import save_calibration
 
 pytestmark = pytest.mark.slow
 

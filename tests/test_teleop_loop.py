@@ -11,7 +11,7 @@ from hardware import svh, uhex
 from teleop.bus import codec, topics
 from teleop.calibration import Calibration
 from teleop.runner import run_lockstep
-from teleop.operator_calibration import load_calibration
+from exograsp.operator_calibration import load_calibration
 
 from exograsp.lockstep import LockstepSession as lockstep_session
 from exograsp.spec import SpecError

@@ -26,7 +26,6 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from hardware.config import read_toml_table
 from teleop.bus import topics
 from teleop.bus.codec import RejectCounter
 from teleop.errors import BusError
@@ -62,20 +61,6 @@ class BusConfig:
                 raise BusError(f"Zenoh endpoint {e!r} needs a protocol, e.g. tcp/127.0.0.1:7447")
         object.__setattr__(self, "connect", tuple(self.connect))
         object.__setattr__(self, "listen", tuple(self.listen))
-
-    @classmethod
-    def from_dict(cls, d: dict) -> BusConfig:
-        """From a TOML table such as ``[bus] connect = ["tcp/10.0.0.2:7447"]``."""
-        unknown = set(d) - {"connect", "listen", "mode", "multicast_scouting", "rendezvous"}
-        if unknown:
-            raise BusError(f"unknown bus settings {sorted(unknown)}; valid: connect, listen, mode, "
-                           "multicast_scouting, rendezvous")
-        return cls(**{k: tuple(v) if k in ("connect", "listen") else v for k, v in d.items()})
-
-    @classmethod
-    def from_toml(cls, path) -> BusConfig:
-        """From the ``[bus]`` table of a TOML file (defaults when it has none)."""
-        return cls.from_dict(read_toml_table(path, "bus", what="bus config", error=BusError))
 
     def zenoh_config(self, connect=None, listen=None):
         """The ``zenoh.Config`` of these settings (``connect``/``listen`` override them)."""

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -32,7 +31,7 @@ from hardware.types import ExoCommand
 
 from teleop.bus import codec, topics
 from teleop.errors import TeleopError
-from teleop.nodes.node import Bus, DeviceNode, JointCommandInbox, JointStatePublisher, config_from_toml
+from teleop.nodes.node import Bus, DeviceNode, JointCommandInbox, JointStatePublisher
 
 
 class PortController(Protocol):
@@ -50,9 +49,6 @@ class ExoNodeConfig:
     publish_hz: float = topics.STATE_RATE_HZ
     command_timeout_s: float = 0.05
 
-    @classmethod
-    def from_toml(cls, path: str | Path) -> ExoNodeConfig:
-        return config_from_toml(cls, path, "exo_node")
 
 
 class ExoNode(DeviceNode):

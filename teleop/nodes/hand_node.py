@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -27,7 +26,7 @@ from hardware.driver import HandDriver
 from hardware.types import HandCommand
 
 from teleop.bus import codec, topics
-from teleop.nodes.node import Bus, DeviceNode, JointCommandInbox, JointStatePublisher, config_from_toml
+from teleop.nodes.node import Bus, DeviceNode, JointCommandInbox, JointStatePublisher
 
 log = logging.getLogger(__name__)
 
@@ -47,9 +46,6 @@ class HandNodeConfig:
     command_timeout_s: float = 0.1
     publish_poses: bool = True
 
-    @classmethod
-    def from_toml(cls, path: str | Path) -> HandNodeConfig:
-        return config_from_toml(cls, path, "hand_node")
 
 
 class HandNode(DeviceNode):

@@ -12,13 +12,11 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from hardware import config as hardware_config
 from hardware.clock import Clock
 from hardware.driver import Driver, DriverState, SimulatedDevice
 
 from teleop.bus import codec
 from teleop.bus import LocalBus, ZenohBus
-from teleop.errors import TeleopConfigError
 from teleop.rate import whole_multiple
 from teleop.watchdog import Watchdog
 
@@ -87,12 +85,6 @@ def ready(driver: Driver) -> Driver:
     if driver.state is DriverState.CONNECTED:
         driver.home()
     return driver
-
-
-def config_from_toml(cls, path, table: str):
-    """A frozen config dataclass ``cls`` from the ``[table]`` of a TOML file (defaults for
-    missing keys; unknown keys are an error naming the valid ones)."""
-    return hardware_config.config_from_toml(cls, path, table, error=TeleopConfigError)
 
 
 def every_n_cycles(rate_hz: float, publish_hz: float, what: str) -> int:

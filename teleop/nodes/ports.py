@@ -1,6 +1,5 @@
-"""The exo node's port extras: the passivity controller on the actuator ports with its
-PASSIVITY stream (``PassivityPort``, an ``ExoNode.port_controller``), and the forwarding
-of a virtual operator's session events to EVENTS (``OperatorEvents``)."""
+"""The exo node's port controller: the passivity controller on the actuator ports with
+its PASSIVITY stream (``PassivityPort``, an ``ExoNode.port_controller``)."""
 
 from __future__ import annotations
 
@@ -8,7 +7,7 @@ import numpy as np
 
 from hardware import uhex
 from hardware.clock import Clock
-from teleop.bus import codec, topics
+from teleop.bus import topics
 from teleop.nodes.node import JointStatePublisher, every_n_cycles
 from teleop.passivity import PassivityConfig, PassivityController
 
@@ -68,47 +67,3 @@ class PassivityPort:
 
 
 # --------------------------------------------------------------------------- operator events
-class OperatorEvents:
-    """The virtual operator's link to the session: forwards its session events
-    (``pop_events()``) to EVENTS, with ``stamp_s`` on the node's clock and ``source:
-    "operator"``; holds its program (``operator.wait()``) until the session sends
-    ``{"start_operator": true}`` on CONTROL, then starts it and answers
-    ``{"node": "operator", "event": "started"}`` on READY. Call ``poll()`` every cycle
-    (the start is applied there, in the node's thread)."""
-
-    def __init__(self, operator, bus, clock: Clock) -> None:
-        self.operator, self.clock = operator, clock
-        self._pub = bus.publisher(topics.EVENTS)
-        self._ready_pub = bus.publisher(topics.READY)
-        self.published: list[dict] = []
-        self._start_requests = 0
-        self._answered = 0
-        operator.wait()
-        self._sub = bus.subscribe(topics.CONTROL, self._on_control)
-
-    @classmethod
-    def for_driver(cls, driver, bus, clock: Clock) -> "OperatorEvents | None":
-        operator = getattr(driver, "operator", None)
-        if operator is None or not hasattr(operator, "pop_events"):
-            return None
-        return cls(operator, bus, clock)
-
-    def _on_control(self, key: str, payload: bytes) -> None:
-        msg = codec.json_from_payload(payload)
-        if isinstance(msg, dict) and msg.get("start_operator"):
-            self._start_requests += 1
-
-    def poll(self, k: int = 0) -> None:
-        if self._start_requests > self._answered:  # each request is answered (one may be lost)
-            self._answered = self._start_requests
-            if self.operator.waiting:
-                self.operator.start()
-            self._ready_pub.put(codec.json_payload({"node": "operator", "event": "started",
-                                                    "stamp_s": round(self.clock.now_s(), 6)}))
-        for event in self.operator.pop_events():
-            event = {"stamp_s": round(self.clock.now_s(), 6), "source": "operator", **event}
-            self.published.append(event)
-            self._pub.put(codec.json_payload(event, default=float))
-
-    def close(self) -> None:
-        self._sub.close()
