@@ -265,14 +265,18 @@ def test_exo_node_survives_a_non_finite_encoder_velocity_with_zero_torque():
     node.close()
 
 
-def test_node_configs_from_toml(tmp_path):
+def test_node_configs_from_the_spec(tmp_path):
+    from exograsp.spec import base_config
+    from exograsp.spec_io import load_spec
+
     path = tmp_path / "nodes.toml"
-    path.write_text("[hand_node]\nrate_hz = 500.0\npublish_hz = 100.0\n[exo_node]\ncommand_timeout_s = 0.02\n")
-    assert HandNodeConfig.from_toml(path) == HandNodeConfig(rate_hz=500.0, publish_hz=100.0)
-    assert ExoNodeConfig.from_toml(path).command_timeout_s == 0.02
-    path.write_text("[hand_node]\nrate = 5\n")
-    with pytest.raises(ValueError, match=r"\[hand_node\]: unknown keys \[.rate.\]"):
-        HandNodeConfig.from_toml(path)
+    path.write_text("[hand]\nrate_hz = 500.0\npublish_hz = 100.0\n[exo]\ncommand_timeout_s = 0.02\n")
+    spec = load_spec(path)
+    assert base_config(spec.hand, HandNodeConfig) == HandNodeConfig(rate_hz=500.0, publish_hz=100.0)
+    assert base_config(spec.exo, ExoNodeConfig).command_timeout_s == 0.02
+    path.write_text("[hand]\nrate = 5\n")
+    with pytest.raises(ValueError, match=r"hand.rate: unknown key; valid keys of \[hand\]: rate_hz"):
+        load_spec(path)
     with pytest.raises(ValueError, match="must divide"):
         HandNode(HandTestDouble(SimClock()), LocalBus(), SimClock(), HandNodeConfig(publish_hz=300.0))
 
@@ -461,7 +465,7 @@ def test_sim_hand_node_process_publishes_obeys_and_survives_bad_commands():
 def test_exo_and_hand_node_processes_share_the_bus():
     endpoint = _free_endpoint()
     hand = _start_node("hand", "--driver", "sim", "--listen", endpoint)
-    # --no-passivity (exograsp.teleop_cli): the port passes the commanded torque through unchanged.
+    # --no-passivity (teleop.passivity.enabled = false): the port passes the commanded torque through unchanged.
     exo = _start_node("exo", "--driver", "sim", "--connect", endpoint, "--no-passivity")
     listener = _Listener([endpoint])
     try:
@@ -495,8 +499,8 @@ def test_exo_and_hand_node_processes_share_the_bus():
 @pytest.mark.parametrize("argv, message", [
     (["hand", "--driver", "nosuch"], "no hand driver named 'nosuch'; valid names: sim"),
     (["hand", "--driver", "sim", "--object", "teapot"], "unknown object 'teapot'"),
-    (["hand", "--driver", "sim", "--option", "port=/dev/ttyUSB0"], "does not take port"),
-    (["hand", "--driver", "sim", "--option", "novalue"], "KEY=VALUE"),
+    (["hand", "--set", "hand.options.port=\"/dev/ttyUSB0\""], "hand.options.port: unknown key"),
+    (["hand", "--set", "novalue"], "KEY=VALUE"),
     (["hand", "--driver", "sim", "--publish-hz", "300"], "must divide"),
 ])
 def test_node_cli_errors_are_one_clear_line(argv, message, capsys):
@@ -522,17 +526,14 @@ class ConfigurableExoTestDouble(ExoTestDouble):
         self.config, self.gain = config or DoubleConfig(), gain
 
 
-def test_driver_options_go_to_the_constructor_or_its_config():
-    import argparse
+def test_a_drivers_options_are_its_config_dataclass_typed_and_checked():
+    from exograsp.spec import SpecError
+    from exograsp.spec_io import build, driver_options_class
 
-    from exograsp.node_cli import driver_kwargs
-
-    clock = SimClock()
-    args = argparse.Namespace(driver="double", option=["seed=3", "gain=0.5"], program="wave")
-    kw = driver_kwargs(args, ConfigurableExoTestDouble, clock)
-    assert kw == {"gain": 0.5, "config": DoubleConfig(seed=3, program="wave"), "clock": clock}
-    drv = ConfigurableExoTestDouble(**kw)
-    assert drv.config.program == "wave" and drv.clock is clock
-    args.option = ["colour=red"]
-    with pytest.raises(TeleopError, match="does not take colour; it takes: gain, program, seed"):
-        driver_kwargs(args, ConfigurableExoTestDouble, clock)
+    assert driver_options_class(ConfigurableExoTestDouble) is DoubleConfig
+    assert driver_options_class(ExoTestDouble) is None
+    assert build(DoubleConfig, {"seed": 3, "program": "wave"}, "exo.options") == DoubleConfig(3, "wave")
+    with pytest.raises(SpecError, match=r"exo.options.colour: unknown key; valid keys of \[exo.options\]: seed, program"):
+        build(DoubleConfig, {"colour": "red"}, "exo.options")
+    with pytest.raises(SpecError, match="exo.options.seed: expected an integer, got 'x'"):
+        build(DoubleConfig, {"seed": "x"}, "exo.options")
