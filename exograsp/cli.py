@@ -19,7 +19,6 @@ COMMAND_MODULES: tuple[str, ...] = (
     "exograsp.spec_cli",
     "exograsp.session_cli",
     "exograsp.emulate_cli",
-    "exograsp.devices_cli",
     "recordings.cli",
     "sim_backend.cli",
     "learning.cli",

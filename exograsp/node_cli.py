@@ -20,6 +20,7 @@ import signal
 import sys
 import threading
 
+from exograsp.devices_cli import CAN_SHORTHANDS, add_can_arguments
 from exograsp.spec import NODE_NAMES
 
 log = logging.getLogger("exograsp.node")
@@ -65,11 +66,14 @@ def register(subparsers) -> None:
         if name == "hand":
             g.add_argument("--object", default=None, metavar="NAME",
                            help="scenario.object.name (sim driver): sphere, glass or a mesh path")
+            g.add_argument("--port", default=None, metavar="DEV",
+                           help="hand.options.port (svh-serial driver): /dev/ttyUSB0, /dev/svh, a pty")
         if name == "exo":
             g.add_argument("--program", default=None, metavar="NAME", help="scenario.program (sim driver)")
             g.add_argument("--seed", type=int, default=None, help="session.seed: offset of the program's seed")
             g.add_argument("--no-passivity", action="store_true",
                            help="teleop.passivity.enabled = false (the port energy is still observed)")
+            add_can_arguments(g)
         if name == "teleop":
             g.add_argument("--feedback-gain", type=float, default=None, help="teleop.feedback_gain")
         sp.set_defaults(func=run_node)
@@ -86,7 +90,7 @@ def node_sets(args) -> list[str]:
     name = args.node_kind
     keys = {"rate_hz": f"{name}.rate_hz", "driver": f"{name}.driver", "publish_hz": f"{name}.publish_hz",
             "object": "scenario.object.name", "program": "scenario.program", "seed": "session.seed",
-            "feedback_gain": "teleop.feedback_gain"}
+            "feedback_gain": "teleop.feedback_gain", "port": "hand.options.port", **CAN_SHORTHANDS}
     sets = [f"{key}={json.dumps(v)}" for flag, key in keys.items() if (v := getattr(args, flag, None)) is not None]
     return sets + (["teleop.passivity.enabled=false"] if getattr(args, "no_passivity", False) else [])
 

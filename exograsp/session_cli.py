@@ -22,6 +22,7 @@ import json
 import sys
 from pathlib import Path
 
+from exograsp.devices_cli import CAN_SHORTHANDS, add_can_arguments
 from exograsp.node_cli import add_spec_arguments, bus_sets
 from exograsp.summary import print_summary
 
@@ -30,6 +31,7 @@ SHORTHANDS = {
     "duration": "session.duration_s", "seed": "session.seed", "object": "scenario.object.name",
     "program": "scenario.program", "operator": "operator.id", "calibration_dir": "operator.calibration_dir",
     "exo": "exo.driver", "hand": "hand.driver", "rate_hz": "teleop.rate_hz", "feedback_gain": "teleop.feedback_gain",
+    "hand_port": "hand.options.port", **CAN_SHORTHANDS,
 }
 
 
@@ -46,6 +48,9 @@ def register(subparsers) -> None:
     g.add_argument("--sim", action="store_true", help="simulated devices: exo.driver and hand.driver = sim (default)")
     g.add_argument("--exo", default=None, metavar="DRIVER", help="exo.driver")
     g.add_argument("--hand", default=None, metavar="DRIVER", help="hand.driver")
+    g.add_argument("--hand-port", default=None, metavar="DEV",
+                   help="hand.options.port (svh-serial): the hand's serial port, e.g. /dev/ttyUSB0")
+    add_can_arguments(g)
     g.add_argument("--duration", type=float, default=None, metavar="S", help="session.duration_s (20)")
     g.add_argument("--seed", type=int, default=None, help="session.seed of the virtual operator (0)")
     g.add_argument("--object", default=None, metavar="NAME", help="scenario.object.name: sphere, glass or a mesh path")

@@ -29,7 +29,7 @@ def test_the_hand_node_runs_on_the_serial_driver_against_the_emulator(tmp_path):
                               capture_output=True, text=True, timeout=90)
         assert node.returncode == 0, node.stderr[-2000:]
         summary = json.loads(node.stdout.strip().splitlines()[-1])
-        assert summary["event"] == "stopped" and summary["driver"] == "svh-serial", summary
+        assert summary["event"] == "stopped" and summary["driver"] == "SvhSerialHand", summary
         assert summary["counters"]["cycles"] > 200 and summary["counters"]["published"] > 40, summary  # (a loaded machine)
     finally:
         emu.terminate()
@@ -39,9 +39,9 @@ def test_the_hand_node_runs_on_the_serial_driver_against_the_emulator(tmp_path):
     assert stats["rejected"] == {} and not link.exists()
 
 
-def test_port_needs_the_serial_driver(capsys):
+def test_port_is_an_option_of_the_serial_driver_only(capsys):
     from exograsp.cli import main
 
     assert main(["node", "hand", "--driver", "sim", "--port", "/dev/null", "--duration", "0.1",
                  "--listen", free_endpoint()]) == 2
-    assert "--port needs --driver svh-serial, got --driver sim" in capsys.readouterr().err
+    assert "hand.options.port: unknown key; valid keys of [hand.options]" in capsys.readouterr().err

@@ -29,12 +29,12 @@ def test_the_exo_node_runs_on_the_can_driver_against_the_emulator():
     try:
         assert emu.stdout.readline().split() == ["udp_multicast", can[3]]
         node = subprocess.run([sys.executable, "-m", "exograsp", "node", "exo", "--driver", "uhex-can", *can,
-                               "--option", "state_timeout_s=0.5", "--option", "heartbeat_timeout_s=0.5",  # a loaded CI machine
+                               "--set", "exo.options.state_timeout_s=0.5", "--set", "exo.options.heartbeat_timeout_s=0.5",  # loaded CI
                                "--duration", "2", "--listen", free_endpoint()],
                               capture_output=True, text=True, timeout=90)
         assert node.returncode == 0, node.stderr[-2000:]
         summary = json.loads(node.stdout.strip().splitlines()[-1])
-        assert summary["event"] == "stopped" and summary["driver"] == "uhex-can", summary
+        assert summary["event"] == "stopped" and summary["driver"] == "UHexCanExo", summary
         assert summary["counters"]["cycles"] > 200 and summary["counters"]["published"] > 40, summary  # (a loaded machine)
     finally:
         emu.terminate()
@@ -43,9 +43,9 @@ def test_the_exo_node_runs_on_the_can_driver_against_the_emulator():
     assert stats["stopped"] == "uhex" and stats["commands"] > 500 and stats["rejects"] == {}, stats
 
 
-def test_can_options_need_the_can_driver(capsys):
+def test_can_options_are_options_of_the_can_driver_only(capsys):
     from exograsp.cli import main
 
     assert main(["node", "exo", "--driver", "sim", "--can-channel", "can1", "--duration", "0.1",
                  "--listen", free_endpoint()]) == 2
-    assert "--can-channel need --driver uhex-can, got --driver sim" in capsys.readouterr().err
+    assert "exo.options.channel: unknown key; valid keys of [exo.options]" in capsys.readouterr().err
