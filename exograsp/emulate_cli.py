@@ -85,24 +85,22 @@ def run_svh(args) -> int:
 
 
 def _sim_plant(args, lo, hi, plant_kw):
+    from exograsp.sim_scenario import WristApproach
+    from exograsp.spec import ObjectSpec
     from hardware.clock import WallClock
     from sim_backend.objects import make_object
     from sim_backend.sim_hand import SimHand
     from sim_backend.svh_emulator_plant import SimHandPlant
 
-    obj = make_object(args.object) if args.object else None
     on_step = None
     if args.grasp_approach is not None:
-        if obj is None:
+        if not args.object:
             raise SystemExit("exograsp emulate svh: --grasp-approach needs --object")
-        from exograsp.sim_scenario import WristApproach
-
-        clock = WallClock()
-        approach = WristApproach.for_object(args.object, obj, clock, start_s=clock.now_s(), duration_s=args.grasp_approach)
-        hand = approach.make_driver(obj)
-        on_step = approach
+        approach = WristApproach.for_object(ObjectSpec(name=args.object), WallClock(), args.grasp_approach)
+        hand = SimHand(approach.hand_config(), obj=approach.obj)
+        approach.driver, on_step = hand, approach
     else:
-        hand = SimHand(obj=obj)
+        hand = SimHand(obj=make_object(args.object) if args.object else None)
     hand.connect()
     hand.home()
     return SimHandPlant(hand, lo, hi, on_step=on_step, **plant_kw)

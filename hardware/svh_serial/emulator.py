@@ -3,7 +3,7 @@
 ``SvhEmulator(plant)`` opens a pty; ``path`` is the device a driver opens. Its thread
 reads frames (the same ``FrameParser`` as the host), answers **every** valid one with the
 same index and address and a 64-byte payload (§2: SET commands are answered like their
-GET), and steps the plant with the wall time between frames. A reply leaves no earlier
+GET); a second thread steps the plant at 1 kHz on the wall clock. A reply leaves no earlier
 than ``frame_time_s`` (0.78 ms, 72 bytes at 921600 baud) after its request arrived and
 after the previous reply left.
 
@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import os
 import select
+import threading
 import time
 import tty
 from collections import Counter
@@ -35,6 +36,8 @@ from hardware.svh_serial.protocol import Cmd
 
 log = logging.getLogger(__name__)
 
+#: Physics step of the plant [s].
+PHYSICS_DT_S = 1e-3
 FAULTS = ("bad_checksum", "corrupt", "bad_length", "truncate", "unknown_address", "out_of_order",
           "silent", "garbage")
 
@@ -137,11 +140,14 @@ class SvhEmulator(EmulatorThread):
                 os.unlink(link)
             os.symlink(self.path, link)
         self._closed = False
+        self._physics = threading.Thread(target=self._physics_loop, name="SVH emulator physics", daemon=True)
 
     # ------------------------------------------------------------------ control
     def disappear(self) -> None:
         """Close the pty as an unplugged adapter would: the host's reads fail."""
         self._join()
+        if self._physics.is_alive():
+            self._physics.join(timeout=2.0)
         self._close_fds()
 
     def close(self) -> None:
@@ -159,13 +165,24 @@ class SvhEmulator(EmulatorThread):
                     pass
 
     # ------------------------------------------------------------------ loop
-    def _run(self) -> None:
+    def start(self) -> SvhEmulator:
+        if not self._physics.is_alive() and not self._stop.is_set():
+            self._physics.start()
+        return super().start()
+
+    def _physics_loop(self) -> None:
+        """The plant at ``PHYSICS_DT_S`` on the wall clock, in its own thread so that the
+        replies never wait for it (at most 10 ms at once when the machine is slow)."""
         last_s = time.perf_counter()
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self._master], [], [], 1e-3)
+        while not self._stop.wait(PHYSICS_DT_S):
             now_s = time.perf_counter()
             self.device.step(min(now_s - last_s, 0.01))
             last_s = now_s
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self._master], [], [], 5e-3)
+            now_s = time.perf_counter()
             if not ready:
                 continue
             try:

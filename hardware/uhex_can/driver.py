@@ -57,8 +57,8 @@ class UHexCanConfig:
     channel: str = "can0"
     bitrate: int = 1_000_000
     udp_port: int = 0
-    heartbeat_timeout_s: float = 0.2
-    state_timeout_s: float = 0.1
+    heartbeat_timeout_s: float = 0.5
+    state_timeout_s: float = 0.5
     connect_timeout_s: float = 2.0
     actuator_limit_nm: tuple[float, ...] = (0.4,) * uhex.N_ACTUATORS
     torque_constant_nm_per_a: tuple[float, ...] = (0.1,) * uhex.N_ACTUATORS
