@@ -4,7 +4,7 @@
     exograsp emulate uhex --can-interface udp_multicast --can-channel 239.74.163.2 [--program power_sphere]
 
 ``svh`` opens a pseudo-terminal and prints its path (first line of stdout; ``--link``
-also symlinks it); ``exograsp node hand --driver svh-serial --option port=PATH`` then
+also symlinks it); ``exograsp node hand --driver svh-serial --port PATH`` then
 talks to it as to the hand. ``uhex`` joins a python-can bus as the exoskeleton, worn by
 the virtual operator. Both run until SIGINT/SIGTERM or ``--duration`` and print their
 counters as one JSON line at the end.
