@@ -2,7 +2,7 @@
 
 ``framing`` (frames, checksums, index, parser) · ``protocol`` (commands, payloads,
 parameter sets) · ``homing`` (home settings, ticks ↔ rad) · ``homing_run`` (the homing
-procedure) · ``link`` (reader thread, one writer) · ``driver`` (``SvhSerialHand``,
+procedure) · ``link`` (reader thread, one writer) · ``config`` and ``driver`` (``SvhSerialHand``,
 registry name ``svh-serial``) · ``plant`` and ``emulator`` (the device side on a pty).
 """
 
