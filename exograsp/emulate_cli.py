@@ -65,6 +65,10 @@ def run_svh(args) -> int:
 
     from hardware.svh_serial import KinematicPlant, SvhEmulator, random_stops
 
+    import sys
+
+    # Hand the GIL over every 0.2 ms: the replies do not wait for the physics thread.
+    sys.setswitchinterval(2e-4)
     major, _, minor = args.firmware.partition(".")
     lo, hi = random_stops(np.random.default_rng(args.seed))
     plant_kw = dict(speed_gain_per_s=args.speed_gain, seed=args.seed)

@@ -12,7 +12,13 @@ finger between the joint limits is the MuJoCo hand's. Per step, channel ``c``::
     current  = the MuJoCo current (objects resist: it rises)   in free motion and grasping
              = the kinematic current                           against a hard stop
 
+While the host homes (not every channel enabled) position and current are the
+kinematic ones: the MuJoCo cascade saturates its current whenever it lags its target,
+which homing would take for the hard stop.
+
 ``base`` = true stop + the channel's base offset (the emulator knows where its stops are).
+``on_step()`` (e.g. the wrist's approach onto the object) is called every step once all
+channels are enabled, i.e. after homing: the hand homes free of the object, as it must.
 """
 
 from __future__ import annotations
@@ -44,12 +50,13 @@ class SimHandPlant:
         kin.step(dt_s, target_ticks, enabled, pos, cur)
         q_cmd = (kin.position_ticks - self.base) * self.ticks2rad
         self.hand.write(HandCommand(channel_target_rad=q_cmd))
-        if self.on_step is not None:
+        homed = np.all(enabled)  # (a numpy bool: ~ is logical) homing enables one channel at a time
+        if self.on_step is not None and homed:
             self.on_step()
         self.hand.advance(dt_s)
         s = self.hand.read()
-        inside = q_cmd >= 0.0
-        at_stop = kin.reference_ticks != kin.position_ticks
+        inside = homed & (q_cmd >= 0.0)
+        at_stop = ~homed | (np.abs(kin.reference_ticks - kin.position_ticks) > 1.0)  # positions are whole ticks
         mj_ticks = self.base + np.trunc(s.channel_position_rad / self.ticks2rad).astype(np.int64)
         self.position_ticks = np.where(inside, mj_ticks, kin.position_ticks)
         i_lo, i_hi = np.array([c.wmn for c in cur]), np.array([c.wmx for c in cur])

@@ -36,8 +36,9 @@ from hardware.svh_serial.protocol import Cmd
 
 log = logging.getLogger(__name__)
 
-#: Physics step of the plant [s].
+#: Physics step of the plant and the most it advances at once [s].
 PHYSICS_DT_S = 1e-3
+MAX_STEP_S = 1e-3
 FAULTS = ("bad_checksum", "corrupt", "bad_length", "truncate", "unknown_address", "out_of_order",
           "silent", "garbage")
 
@@ -172,11 +173,13 @@ class SvhEmulator(EmulatorThread):
 
     def _physics_loop(self) -> None:
         """The plant at ``PHYSICS_DT_S`` on the wall clock, in its own thread so that the
-        replies never wait for it (at most 10 ms at once when the machine is slow)."""
+        replies never wait for it; at most ``MAX_STEP_S`` at once and a pause after each
+        step, so a plant slower than real time stretches its time instead of starving
+        the replies."""
         last_s = time.perf_counter()
         while not self._stop.wait(PHYSICS_DT_S):
             now_s = time.perf_counter()
-            self.device.step(min(now_s - last_s, 0.01))
+            self.device.step(min(now_s - last_s, MAX_STEP_S))
             last_s = now_s
 
     def _run(self) -> None:
