@@ -25,3 +25,25 @@ def free_endpoint() -> str:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def first_error(call, timeout_s: float = 3.0) -> tuple[Exception | None, float]:
+    """Call ``call()`` every 5 ms until it raises: (the exception, seconds it took), or
+    (None, timeout_s) when it never did."""
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < timeout_s:
+        try:
+            call()
+        except Exception as exc:  # noqa: BLE001 (the test checks which)
+            return exc, time.perf_counter() - t0
+        time.sleep(0.005)
+    return None, timeout_s
+
+
+def succeeds(call) -> bool:
+    """``call()`` returned without raising."""
+    try:
+        call()
+        return True
+    except Exception:  # noqa: BLE001
+        return False

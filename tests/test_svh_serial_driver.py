@@ -22,7 +22,7 @@ from hardware.svh_serial import (
 )
 from hardware.svh_serial.homing import DEFAULT_HOME
 from hardware.types import HandCommand
-from tests.device_helpers import wait_for
+from tests.device_helpers import first_error, succeeds, wait_for
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -146,26 +146,15 @@ def test_a_device_that_stops_answering_is_reported_and_the_hand_holds(homed):
     drv.write(HandCommand(channel_target_rad=np.full(9, 0.2)))
     assert wait_for(lambda: np.allclose(drv.read().channel_position_rad, 0.2, atol=2e-3))
     emu.stop_answering()
-    t0 = time.perf_counter()
-    with pytest.raises(ConnectionLostError, match="no valid feedback for 300 ms"):
-        while time.perf_counter() - t0 < 2.0:
-            drv.read()
-            time.sleep(0.005)
-    assert time.perf_counter() - t0 < 1.0
+    error, after_s = first_error(drv.read)
+    assert isinstance(error, ConnectionLostError) and "no valid feedback for 300 ms" in str(error)
+    assert after_s < 1.0
     with pytest.raises(ConnectionLostError):
         drv.write(HandCommand(channel_target_rad=np.full(9, 0.6)))
     held = emu.device.target_ticks.copy()
     np.testing.assert_array_equal(held, drv.tick_map.to_ticks(np.full(9, 0.2)))  # holds the last target
     emu.resume()
-    assert wait_for(lambda: _reads(drv))  # the stream recovers by itself
-
-
-def _reads(drv) -> bool:
-    try:
-        drv.read()
-        return True
-    except ConnectionLostError:
-        return False
+    assert wait_for(lambda: succeeds(drv.read))  # the stream recovers by itself
 
 
 def test_a_device_that_disappears_raises_and_disconnect_does_not_hang(homed):

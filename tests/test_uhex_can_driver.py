@@ -15,7 +15,7 @@ from hardware.registry import open_exo_driver
 from hardware.types import ExoCommand
 from hardware.uhex_can import UHexCanConfig, UHexCanExo, UHexEmulator, codec
 from sim_backend.sim_exo import SimExo
-from tests.device_helpers import free_udp_port, wait_for
+from tests.device_helpers import first_error, free_udp_port, succeeds, wait_for
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -109,30 +109,20 @@ def test_a_device_that_stops_answering_is_reported_and_a_silent_host_gets_zero_t
     drv, emu = pair
     _keep_commanding(drv, np.full(5, 0.2), 0.1)
     emu.stop_answering()
-    t0 = time.perf_counter()
-    with pytest.raises(ConnectionLostError, match="no (heartbeat for 400 ms|complete state sample for 400 ms)"):
-        while time.perf_counter() - t0 < 3.0:
-            drv.read()
-            time.sleep(0.005)
-    assert time.perf_counter() - t0 < 1.5
+    error, after_s = first_error(drv.read)
+    assert isinstance(error, ConnectionLostError), error
+    assert "no heartbeat for 400 ms" in str(error) or "no complete state sample for 400 ms" in str(error)
+    assert after_s < 1.5
     # The host stopped commanding: the device zeroes the torque after its command timeout.
     assert wait_for(lambda: not emu.applied_nm.any(), 1.0) and emu.command_timeouts >= 1
     emu.resume()
-    assert wait_for(lambda: _reads(drv))
-
-
-def _reads(drv) -> bool:
-    try:
-        drv.read()
-        return True
-    except ConnectionLostError:
-        return False
+    assert wait_for(lambda: succeeds(drv.read))
 
 
 def test_a_device_that_disappears_and_a_bus_that_goes_down_are_clear_errors(pair):
     drv, emu = pair
     emu.disappear()
-    assert wait_for(lambda: not _reads(drv), 1.0)
+    assert wait_for(lambda: not succeeds(drv.read), 1.0)
     with pytest.raises(ConnectionLostError, match="no (heartbeat|complete state)"):
         drv.read()
     drv.bus.shutdown()  # our side of the bus goes down
