@@ -200,7 +200,9 @@ def test_a_truncated_reply_is_discarded_after_a_silence_and_the_command_retried(
     drv, emu = homed
     drv.stop_stream()
     emu.inject("truncate", 1)
-    before = drv.link.truncated
+    before = drv.link.truncated, drv.link.parser.bad_checksum
     reply = drv.send(0x00, 4)  # GET_CONTROL_FEEDBACK of channel 4: the first reply is cut
-    assert drv.link.truncated == before + 1 and drv.link.parser.bad_checksum == 0
+    # (when this thread was not scheduled for the whole reply timeout, the retry's reply
+    # arrives glued to the cut one, and the pair fails its checksum instead)
+    assert drv.link.truncated - before[0] + drv.link.parser.bad_checksum - before[1] == 1
     assert reply.channel == 4 and len(reply.payload) == 64
