@@ -5,8 +5,9 @@
     exograsp node teleop --set 'teleop.force_reflection.gain=[0.0, 0.3, 0.3, 0.3, 0.3]'
 
 The node is built from the session spec by ``exograsp.build.build_nodes(only=NAME)``, the
-same builder lockstep uses. Once running it reports READY on the bus (with the configs it
-built) until the session acknowledges it. SIGINT or SIGTERM stops the loop; the node then
+same builder lockstep uses. It then reports READY on the bus (with the configs it built)
+and starts its loop when acknowledged on exograsp/session/control (by 'exograsp session',
+or by any tool: {"ack": ["hand"]}). SIGINT or SIGTERM stops the loop; the node then
 zeroes/holds its device, disconnects the driver, closes the bus, prints its final counters
 as one JSON line and exits 0 (2 with a one-line error for a bad spec or driver).
 """
@@ -140,7 +141,9 @@ def _serve(name: str, spec, duration_s: float | None) -> int:
             configs = built.configs()[name]
             announcer = Announcer(bus, name, lambda: {"configs": configs})
             log.info("node %s: %s", name, configs["node"])
-            try:
+            try:  # the session acknowledges once every recorder hears us: then the loop starts
+                while not (announcer.acked.wait(0.1) or stop.is_set()):
+                    pass
                 print(json.dumps({"node": name, "event": "ready"}), flush=True)
                 stats = run_realtime([node], stop, duration_s=duration_s, clock=clock, on_cycle=built.on_cycle)
             finally:

@@ -8,10 +8,11 @@ Real time (``RealtimeSession``)::
     exograsp node exo    --spec OUT/<id>.spec.toml  │  watches STATUS, PASSIVITY and EVENTS and
     exograsp node teleop --spec OUT/<id>.spec.toml  ┘  prints one status line
 
-Start-up, without sleeps (``teleop.bus.handshake``): recorder, hand and exo start; each
-reports READY with the configs it built; then the teleop node; once the recorder reports
-that data of all three nodes reaches it, the session acknowledges it and starts the
-operator (``{"start_operator": true}``), so no event of the first episode is lost.
+Start-up, without sleeps (``teleop.bus.handshake``): the recorder, hand and exo start and
+report READY (the nodes with the configs they built); once the recorder reports that it
+hears a node, the session acknowledges the node and the node starts its loop; then the
+teleop node the same way; then the operator (``{"start_operator": true}``). Everything a
+node publishes therefore reaches the recorder, the first episode included.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from exograsp.spec import SessionSpec
 from exograsp.spec_io import spec_to_toml, write_spec
 from hardware.clock import WallClock
 from sim_backend.svh_model import urdf_path
-from teleop.bus import ZenohBus, topics
+from teleop.bus import ZenohBus
 from teleop.bus.handshake import ReadyBoard
 from teleop.calibration import Calibration, toml_value
 from teleop.errors import TeleopError
@@ -37,10 +38,6 @@ from teleop.mapping import MappingConfig
 from exograsp.operator_calibration import CalibrationCollector, load_calibration, save_calibration
 
 log = logging.getLogger(__name__)
-
-#: What the recorder must have received before the operator starts: data of every node.
-RECORDER_MUST_SEE = (topics.EXO_JOINT_STATES, topics.HAND_CHANNEL_STATES, topics.FEEDBACK)
-
 
 def load_or_calibrate(spec: SessionSpec, calibrate):
     """``((Calibration, MappingConfig), calibrated_now)``: the operator's stored calibration,
@@ -165,8 +162,14 @@ class RealtimeSession:
                                   f"see the logs in {self.paths.logs}")
 
     def _start(self, board: ReadyBoard, names: list[str], spec_path: Path) -> None:
+        """Start the nodes ``names``; acknowledge them (they then start their loops) once they
+        are ready and the recorder, if any, hears them: nothing they publish is lost."""
         started = [self._spawn(n, spec_path) for n in names]
         self._wait(board, f"{', '.join(names)} ready", lambda r: all(n in r for n in names), started)
+        if "recorder" in self.children:
+            self._wait(board, f"the recorder hearing {', '.join(names)}",
+                       lambda r: set(names) <= set(r.get("recorder", {}).get("heard", ())),
+                       [*started, self.children["recorder"]])
         board.ack(names)
 
     def calibrate_over_bus(self, bus, clock, board: ReadyBoard):
@@ -225,9 +228,6 @@ class RealtimeSession:
                 self._start(ready, ["hand", "exo"], spec_path)
                 self._start(ready, ["teleop"], spec_path)
                 if spec.recorder.enabled:
-                    self._wait(ready, "the recorder receiving every node",
-                               lambda r: all(r.get("recorder", {}).get("seen", {}).get(k) for k in RECORDER_MUST_SEE),
-                               [self.children["recorder"]])
                     ready.ack(["recorder"])
                 self._start_operator(ready)
                 t0 = time.monotonic()

@@ -17,6 +17,8 @@ from dataclasses import replace
 
 import numpy as np
 
+from exograsp.operator_calibration import CalibrationCollector
+from exograsp.spec import base_config
 from hardware import uhex
 from hardware.clock import Clock, SimClock
 from hardware.uhex_kinematics import HUMAN_LOWER_RAD, HUMAN_UPPER_RAD, UHexKinematics
@@ -30,7 +32,6 @@ from sim_backend.virtual_operator import OperatorConfig, VirtualOperator
 from teleop.bus import LocalBus, codec, topics
 from teleop.calibration import CalibrationRecorder, GuidedCalibration
 from teleop.nodes import ExoNode, ExoNodeConfig
-from exograsp.operator_calibration import CalibrationCollector
 from teleop.passivity import damping_cap_nm_s_rad
 from teleop.runner import run_lockstep
 
@@ -198,7 +199,7 @@ def virtual_calibration(spec):
     ``CalibrationCollector`` follows it on EXO_JOINT_STATES; → ``(Calibration, MappingConfig)``."""
     clock, bus = SimClock(), LocalBus()
     operator = VirtualOperator(program=None)
-    node = ExoNode(SimExo(operator=operator, clock=clock), bus, clock, ExoNodeConfig(rate_hz=spec.exo.rate_hz))
+    node = ExoNode(SimExo(operator=operator, clock=clock), bus, clock, base_config(spec.exo, ExoNodeConfig))
     collector = CalibrationCollector(bus, clock, spec.teleop.calibration)
     collector.start()
     script = CalibrationScript(clock.now_s())

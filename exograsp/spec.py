@@ -58,6 +58,7 @@ from teleop.mapping import MappingConfig
 from teleop.nodes import ExoNodeConfig, HandNodeConfig
 from teleop.nullspace import NullSpaceConfig
 from teleop.passivity import PassivityConfig
+from teleop.rate import whole_multiple
 from teleop.teleop_node import TeleopNodeConfig
 
 #: The node names ``build_nodes(only=...)`` and ``exograsp node NAME`` know, in stepping order.
@@ -158,6 +159,9 @@ class HandSpec(HandNodeConfig):
     driver: str = "sim"
     options: object = None
 
+    def __post_init__(self) -> None:
+        _divides(self.publish_hz, self.rate_hz, "hand.publish_hz", "hand.rate_hz")
+
 
 @dataclass(frozen=True)
 class ExoSpec(ExoNodeConfig):
@@ -166,6 +170,9 @@ class ExoSpec(ExoNodeConfig):
 
     driver: str = "sim"
     options: object = None
+
+    def __post_init__(self) -> None:
+        _divides(self.publish_hz, self.rate_hz, "exo.publish_hz", "exo.rate_hz")
 
 
 @dataclass(frozen=True)
@@ -222,6 +229,19 @@ class SessionSpec:
     exo: ExoSpec = field(default_factory=ExoSpec)
     teleop: TeleopSpec = field(default_factory=TeleopSpec)
     process: ProcessSpec = field(default_factory=ProcessSpec)
+
+    def __post_init__(self) -> None:
+        """Rates that must fit together (else the nodes could not be built or stepped)."""
+        _divides(self.teleop.passivity.publish_hz, self.exo.rate_hz, "teleop.passivity.publish_hz", "exo.rate_hz")
+        base_hz = max(self.exo.rate_hz, self.hand.rate_hz)
+        for key, rate_hz in (("exo.rate_hz", self.exo.rate_hz), ("hand.rate_hz", self.hand.rate_hz),
+                             ("teleop.rate_hz", self.teleop.rate_hz)):
+            _divides(rate_hz, base_hz, key, "the fastest node's rate (lockstep steps every node on its cycle)")
+
+
+def _divides(slow_hz: float, fast_hz: float, key: str, what: str) -> None:
+    if whole_multiple(fast_hz, slow_hz) is None:
+        raise SpecError(f"{key}: {slow_hz:g} Hz must divide {what} = {fast_hz:g} Hz (e.g. 1000, 200, 100)")
 
 
 def base_config(spec, cls):

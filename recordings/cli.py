@@ -131,7 +131,7 @@ def _record(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from recordings.recorder import Recorder, RecorderConfig, new_session_id
-    from teleop.bus import ZenohBus, bus_config_from_args
+    from teleop.bus import ZenohBus, bus_config_from_args, codec, topics
     from teleop.bus.handshake import Announcer
 
     session_id = args.session_id or new_session_id()
@@ -146,8 +146,12 @@ def _record(args: argparse.Namespace) -> int:
     with ZenohBus(bus_config_from_args(args)) as bus:
         recorder = Recorder(bus, path, metadata, urdf=args.urdf, session_id=session_id,
                             config=config, force=args.force)
-        # subscribed: say so on the bus (with what reached us) until a session acknowledges it
-        announcer = Announcer(bus, "recorder", lambda: {"seen": {k: c.received for k, c in recorder.stats().items()}})
+        # subscribed: say so on the bus until a session acknowledges it, with the nodes whose
+        # READY reached us (their data reaches us too: the session starts them only then)
+        heard: set[str] = set()
+        bus.subscribe(topics.READY, lambda key, payload: heard.add(str(codec.json_from_payload(payload).get("node"))))
+        announcer = Announcer(bus, "recorder", lambda: {"heard": sorted(heard),
+                                                        "seen": {k: c.received for k, c in recorder.stats().items()}})
         print(f"recording to {path} (Ctrl-C to stop)", flush=True)
         t0 = time.monotonic()
         with tqdm(total=args.duration, unit="s", desc="record", disable=args.duration is None) as bar:
