@@ -37,6 +37,7 @@ from learning.cpd import RigidCPD, as_points, e_step, initial_sigma2
 from learning.errors import LearningError
 from learning.point_clouds import config_from_toml
 from learning.shape_space import ShapeSpace, farthest_point_subsample
+from scipy.spatial import cKDTree
 
 ROTATIONS = ("yaw", "full", "none")
 
@@ -221,7 +222,5 @@ def rigid_baseline(space: ShapeSpace, observed_m, w: float = 0.1, table_z_m: flo
 
 def chamfer_distance(A, B) -> float:
     """Symmetric Chamfer distance [m]: ½ (mean_a min_b |a - b| + mean_b min_a |a - b|)."""
-    from scipy.spatial import cKDTree
-
     A, B = as_points(A, "A", dims=3), as_points(B, "B", dims=3)
     return 0.5 * float(cKDTree(B).query(A)[0].mean() + cKDTree(A).query(B)[0].mean())

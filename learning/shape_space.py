@@ -37,6 +37,8 @@ from learning.cpd import NonRigidCPD, as_points, gaussian_kernel
 from learning.errors import NotFittedError, ShapeSpaceError
 from learning.pca_em import PCAEM
 from learning.point_clouds import config_from_toml
+from scipy.spatial import cKDTree
+from tqdm import tqdm
 
 FORMAT = "exograsp.shape_space/1"
 
@@ -116,8 +118,6 @@ class ShapeSpace:
     # ------------------------------------------------------------------ fitting
     def fit(self, canonical, clouds, names=None, metadata: dict | None = None, progress: bool = False) -> "ShapeSpace":
         """Fit from the canonical cloud (M0, 3) and training clouds [(N_i, 3)]; returns self."""
-        from scipy.spatial import cKDTree
-
         cfg = self.config
         canonical = as_points(canonical, "canonical model", dims=3, min_points=4)
         clouds = [as_points(c, f"training cloud {i}", dims=3, min_points=4) for i, c in enumerate(clouds)]
@@ -130,8 +130,6 @@ class ShapeSpace:
         Ws, rms, G, beta_eff = [], [], None, None
         items = clouds
         if progress:
-            from tqdm import tqdm
-
             items = tqdm(clouds, desc="CPD canonical -> training", unit="cloud")
         for X in items:
             X = X[farthest_point_subsample(X, cfg.training_points, cfg.random_state)]

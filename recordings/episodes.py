@@ -29,6 +29,8 @@ from pathlib import Path
 from typing import Iterable
 
 from recordings.errors import RecordingError
+from mcap.reader import make_reader
+from mcap.writer import Writer
 
 log = logging.getLogger(__name__)
 
@@ -111,8 +113,6 @@ def sidecar_path(recording_path: str | Path) -> Path:
 
 def read_edits(recording_path: str | Path) -> list[dict]:
     """Every edit in the sidecar, in the order made (``[]`` when there is none)."""
-    from mcap.reader import make_reader
-
     path = sidecar_path(recording_path)
     if not path.exists():
         return []
@@ -126,8 +126,6 @@ def read_edits(recording_path: str | Path) -> list[dict]:
 
 
 def _write_edits(recording_path: Path, edits: list[dict]) -> Path:
-    from mcap.writer import Writer
-
     path = sidecar_path(recording_path)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:

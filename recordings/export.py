@@ -18,6 +18,8 @@ from typing import Iterable, Sequence
 from recordings.errors import RecordingError
 from recordings.mcap_writer import ensure_new_output
 from recordings.reader import Recording
+from teleop.bus import codec, topics
+from tqdm import tqdm
 
 PARQUET_NAME = "demonstrations.parquet"
 CARD_NAME = "DATASET.md"
@@ -58,8 +60,6 @@ class ExportFilter:
 
 def rows_of(rec: Recording, flt: ExportFilter = ExportFilter()) -> tuple[list[dict], dict[str, list[str]]]:
     """The rows of one recording and the joint names of each list column."""
-    from teleop.bus import codec, topics
-
     for needed in (topics.HAND_JOINT_STATES, topics.HAND_CHANNEL_STATES):
         if needed not in rec.channels:
             raise RecordingError(f"{rec.path}: cannot export: topic {needed} was not recorded")
@@ -160,7 +160,6 @@ def export(
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
-    from tqdm import tqdm
 
     files = list(iter_recording_files(sessions))
     if not files:

@@ -23,6 +23,7 @@ import select
 import sys
 import threading
 from typing import Callable
+from teleop.bus import codec, topics
 
 KEY_HELP = "s=start  m=mark stable grasp  e=end (success)  f=end (failure)  d=discard  r=redo"
 
@@ -32,8 +33,6 @@ class KeyEvents:
     (change it with ``set_label``); ``clock.now_s()`` stamps every event."""
 
     def __init__(self, bus, clock, label: str = "", first_episode: int = 0) -> None:
-        from teleop.bus import codec, topics
-
         self._codec = codec
         self._publisher = bus.publisher(topics.EVENTS)
         self._clock = clock

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Mapping
 
 from recordings.errors import OutputExistsError, RecordingError
+from mcap.writer import CompressionType, Writer
 
 log = logging.getLogger(__name__)
 
@@ -61,8 +62,6 @@ class SessionWriter:
         force: bool = False,
         library: str = "exograsp",
     ) -> None:
-        from mcap.writer import CompressionType, Writer
-
         if compression not in COMPRESSIONS:
             raise RecordingError(f"unknown compression {compression!r}; valid: {', '.join(COMPRESSIONS)}")
         self.path = ensure_new_output(Path(path), force)

@@ -18,6 +18,12 @@ import numpy as np
 
 from recordings.errors import RecordingError
 from recordings.mcap_writer import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, SESSION_METADATA
+from mcap.reader import make_reader
+from tqdm import tqdm
+from teleop.bus import codec
+from teleop.bus.codec import stamp_seconds
+from teleop.bus import topics as bus_topics
+from recordings.episodes import load_episodes
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -81,8 +87,6 @@ class Recording:
 
     def _open(self) -> None:
         """Read header and summary, and refuse what is not an exograsp recording."""
-        from mcap.reader import make_reader
-
         try:
             self._reader = make_reader(self._file)
             self.header = self._reader.get_header()
@@ -184,10 +188,6 @@ class Recording:
     ) -> Iterator[tuple[RawMessage, object]]:
         """``(raw, decoded message)`` pairs, decoded with ``teleop.bus.codec``; ``progress``: the
         description of a tqdm bar (None: no bar)."""
-        from tqdm import tqdm
-
-        from teleop.bus import codec
-
         counts = self.message_counts
         total = sum(counts.values()) if not topics else sum(counts.get(t, 0) for t in topics)
         for raw in tqdm(self.raw_messages(topics), total=total, desc=progress, unit="msg",
@@ -202,8 +202,6 @@ class Recording:
     def latest(self, topic: str, t_ns: int, window_ns: int = 1_000_000_000):
         """``(log_time_ns, decoded message)`` of the newest message on ``topic`` received in
         ``[t_ns - window_ns, t_ns]``; None when there is none (or ``topic`` was not recorded)."""
-        from teleop.bus import codec
-
         if topic not in self.channels:
             return None
         last = None
@@ -222,8 +220,6 @@ class Recording:
     def joint_state_series(self, topics: Sequence[str], progress: str | None = None) -> dict[str, JointStateSeries]:
         """``joint_states`` of several topics in one pass over the file (absent topics skipped);
         ``progress`` as in ``messages``."""
-        from teleop.bus.codec import stamp_seconds
-
         wanted = [t for t in topics if t in self.channels]
         acc: dict[str, dict] = {t: {"names": None, "t": [], "stamp": [], "position": [], "velocity": [],
                                     "effort": []} for t in wanted}
@@ -251,8 +247,6 @@ class Recording:
 
     def pose_series(self, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(log_time_ns (N,), pos_m (N, 3), quat_wxyz (N, 4))`` of a PoseStamped topic."""
-        from teleop.bus import codec
-
         t, pos, quat = [], [], []
         for raw, msg in self.messages([topic]) if topic in self.channels else ():
             p, q, _ = codec.pose_arrays(msg)
@@ -264,8 +258,6 @@ class Recording:
     def events(self, topic: str | None = None) -> list[dict]:
         """Session events (JSON objects) with ``log_time_ns`` added; malformed ones skipped
         with ``"kind": "invalid"`` so they stay visible."""
-        from teleop.bus import topics as bus_topics
-
         topic = topic or bus_topics.EVENTS
         if topic not in self.channels:
             return []
@@ -283,8 +275,6 @@ class Recording:
 
     def episodes(self):
         """The session's episodes with every edit of its sidecar applied (``recordings.episodes``)."""
-        from recordings.episodes import load_episodes
-
         return load_episodes(self)
 
     def close(self) -> None:

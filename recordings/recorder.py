@@ -20,6 +20,7 @@ import uuid
 from collections import Counter
 from dataclasses import dataclass, field, fields
 from datetime import datetime, timezone
+from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Mapping
 
@@ -27,6 +28,7 @@ from hardware.clock import WallClock
 from hardware.config import read_toml_table
 from recordings.errors import RecordingError
 from recordings.mcap_writer import RECORDER_STATS_METADATA, SESSION_METADATA, URDF_ATTACHMENT, SessionWriter
+from teleop.bus import codec, topics
 
 log = logging.getLogger(__name__)
 
@@ -162,8 +164,6 @@ class Recorder:
         session_id: str | None = None,
         force: bool = False,
     ) -> None:
-        from teleop.bus import codec, topics
-
         clock = WallClock() if clock is None else clock
         self.config = config or RecorderConfig()
         self.clock = clock
@@ -336,9 +336,7 @@ class Recorder:
 
 
 def _software_version() -> str:
-    from importlib import metadata
-
     try:
-        return metadata.version("exograsp")
-    except metadata.PackageNotFoundError:
+        return importlib_metadata.version("exograsp")
+    except importlib_metadata.PackageNotFoundError:
         return "unknown"

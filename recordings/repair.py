@@ -14,6 +14,10 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
+from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+
 from recordings.errors import RecordingError
 from recordings.mcap_writer import ensure_new_output, metadata_strings
 from recordings.reader import check_magic
@@ -52,20 +56,6 @@ def default_output(path: Path) -> Path:
 
 def repair(path: str | Path, out: str | Path | None = None, *, force: bool = False) -> RepairReport:
     """Write the readable part of ``path`` into ``out`` (default ``<stem>.repaired.mcap``)."""
-    from mcap.records import (
-        Attachment,
-        Channel,
-        Chunk,
-        DataEnd,
-        Footer,
-        Header,
-        Message,
-        Metadata,
-        Schema,
-    )
-    from mcap.stream_reader import StreamReader, breakup_chunk
-    from mcap.writer import CompressionType, Writer
-
     src = Path(path)
     check_magic(src)
     dst = Path(out) if out is not None else default_output(src)

@@ -31,6 +31,10 @@ import numpy as np
 from recordings.errors import RecordingError
 from recordings.mcap_writer import URDF_ATTACHMENT, ensure_new_output
 from recordings.reader import Recording
+from scipy.spatial.transform import Rotation
+from teleop.bus import topics as T
+import json
+from recordings.episodes import load_episodes
 
 log = logging.getLogger(__name__)
 
@@ -56,8 +60,6 @@ def _attach_to_wrist(rr, stream, tree) -> None:
     """Hang the URDF's root link under the recorded wrist (flange) pose ``world/wrist``:
     T_wrist_root = inverse(T_root_flange) when the root has a fixed ``*_flange`` child,
     else identity. Frame ids follow Rerun's implicit ``tf#/<entity path>`` frames."""
-    from scipy.spatial.transform import Rotation
-
     root = tree.root_link().name
     t_root_flange, q_xyzw = np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])
     for joint in tree.joints():
@@ -135,7 +137,6 @@ def _object_shape(rr, params: dict):
 def log_recording(rec: Recording, stream, progress: bool = False) -> dict:
     """Log everything of ``rec`` to the Rerun ``stream``; returns a summary of what was logged."""
     import rerun as rr
-    from teleop.bus import topics as T
 
     plots = {
         T.HAND_JOINT_STATES: [("position", "plots/hand/q_rad"), ("effort", "plots/hand/tau_nm")],
@@ -192,8 +193,6 @@ def _numeric_leaves(obj, prefix: str = ""):
 def _log_status(rr, stream, rec: Recording, topic: str) -> list[str]:
     """Plot the numeric fields of the JSON STATUS messages (loop rate, overruns, compute and
     latency statistics, watchdog ages) at ``plots/status/<node>/<field>``."""
-    import json
-
     series: dict[str, tuple[list, list]] = {}
     skipped = 0
     for raw, msg in rec.messages([topic]) if topic in rec.channels else ():
@@ -218,8 +217,6 @@ def _log_status(rr, stream, rec: Recording, topic: str) -> list[str]:
 
 
 def _log_episodes(rr, stream, rec: Recording) -> int:
-    from recordings.episodes import load_episodes
-
     events = rec.events()
     for event in events:
         stream.set_time(TIMELINE, duration=(event["log_time_ns"] - rec.start_ns) * 1e-9)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from teleop.bus import codec, topics
 
 
 def joint_values(t_s: float, n: int, phase: float = 0.0) -> np.ndarray:
@@ -26,8 +27,6 @@ class SessionTraffic:
     ``rate_scale`` multiplies every topic's rate (load tests); ticks run at 200 Hz × scale."""
 
     def __init__(self, bus, clock, rate_scale: float = 1.0) -> None:
-        from teleop.bus import codec, topics
-
         self._codec, self._topics = codec, topics
         self.clock = clock
         base_rate_hz = topics.STATE_RATE_HZ * rate_scale

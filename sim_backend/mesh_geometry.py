@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from sim_backend.errors import SimError
+from scipy.spatial import ConvexHull, QhullError
 
 
 def revolve(profile_rz: np.ndarray, n_lon: int) -> tuple[np.ndarray, np.ndarray]:
@@ -57,8 +58,6 @@ def is_closed(faces: np.ndarray) -> bool:
 
 def convex_hull(vertices_m: np.ndarray, source: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
     """(hull vertices (K, 3), outward faces (F, 3)) of a point set; SimError if degenerate."""
-    from scipy.spatial import ConvexHull, QhullError
-
     try:
         hull = ConvexHull(vertices_m)
     except (QhullError, ValueError) as exc:

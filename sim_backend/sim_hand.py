@@ -30,6 +30,7 @@ from hardware.errors import InvalidCommandError
 from hardware.types import Applied, HandCommand, HandState, check_hand_targets, checked_vector
 from sim_backend import scene as scene_mod
 from sim_backend.errors import SimError
+from sim_backend.objects import make_object
 
 log = logging.getLogger(__name__)
 
@@ -88,8 +89,6 @@ class SimHand(HandDriver, SimulatedDevice):
         super().__init__()
         self.config = config or SimHandConfig()
         if isinstance(obj, str):
-            from sim_backend.objects import make_object
-
             obj = make_object(obj)
         self.obj = obj
         self._clock = clock

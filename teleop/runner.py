@@ -18,6 +18,7 @@ from hardware.clock import Clock, SimClock, WallClock
 from teleop.errors import TeleopError
 from teleop.nodes.node import Node
 from teleop.rate import RateLimiter, RateStats, whole_multiple
+from tqdm import tqdm
 
 
 def schedule(nodes: Sequence[Node], dt_s: float | None = None) -> tuple[float, list[int]]:
@@ -56,8 +57,6 @@ def run_lockstep(nodes: Sequence[Node], clock: SimClock, duration_s: float, dt_s
     n_cycles = int(round(duration_s / dt_s))
     cycles = range(n_cycles)
     if progress:
-        from tqdm import tqdm
-
         cycles = tqdm(cycles, desc="lockstep", unit="cycle", unit_scale=True)
     for k in cycles:
         _step_due(nodes, every, k)
