@@ -68,7 +68,8 @@ def register(subparsers) -> None:
         "currents, operator joints, object, label. Writes DIR/demonstrations.parquet and DIR/DATASET.md.",
     )
     p.add_argument("sessions", nargs="+", type=Path, metavar="SESSION", help="recording files or folders of them")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR",
+                   help="folder for the demonstration set: demonstrations.parquet and its card DATASET.md")
     p.add_argument("--label", default=None, help="only episodes with this Feix label")
     p.add_argument("--outcome", default=None, help="only episodes with this outcome (e.g. success)")
     p.add_argument("--max-age", type=float, default=0.1, metavar="S",
@@ -202,6 +203,12 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _one_line(value) -> str:
+    """A metadata value on one line: a multi-line text (the session spec) as its size."""
+    text = str(value)
+    return f"<{text.count(chr(10)) + 1} lines>" if "\n" in text else text
+
+
 def _fmt_episode(ep, start_ns: int) -> str:
     stop = "open" if ep.stop_ns is None else f"{(ep.stop_ns - start_ns) * 1e-9:8.3f}"
     flags = (" DISCARDED(" + ep.discard_reason + ")" if ep.discarded else "") + (
@@ -254,7 +261,7 @@ def _info(args: argparse.Namespace) -> int:
         print("metadata:")
         for name, values in rec.metadata().items():
             if name != RECORDER_STATS_METADATA:
-                print(f"  [{name}] " + ", ".join(f"{k}={v}" for k, v in values.items()))
+                print(f"  [{name}] " + ", ".join(f"{k}={_one_line(v)}" for k, v in values.items()))
         print("attachments: " + (", ".join(f"{k} ({len(v)} B)" for k, v in rec.attachments().items()) or "none"))
         eps = rec.episodes()
         print(f"episodes: {len(eps)}")
