@@ -50,4 +50,4 @@ def test_the_session_docs_show_what_the_command_prints():
     it), one JSON line only with ``--json``."""
     text = (DOCS / "session.md").read_text()
     assert "session (realtime) finished" in text and "effective spec: " in text
-    assert "With `--json` it prints one JSON line" in text
+    assert "With `--json` it\nprints one JSON line" in text
