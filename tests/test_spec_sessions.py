@@ -96,7 +96,7 @@ def test_a_set_thumb_gain_of_zero_zeroes_the_thumbs_feedback_in_both_modes(tmp_p
 
 def test_a_session_runs_again_from_its_spec_file(tmp_path, calibration_dir):
     first = tmp_path / "first"
-    assert main(["session", "--lockstep", "--duration", "0.5", "--seed", "5", "--object", "sphere",
+    assert main(["session", "--lockstep", "--duration", "3.5", "--seed", "5", "--object", "glass",
                  "--out", str(first), "--calibration-dir", str(calibration_dir), "--json"]) == 0
     spec_file = next(first.glob("*.spec.toml"))
     again = tmp_path / "again"
@@ -105,6 +105,19 @@ def test_a_session_runs_again_from_its_spec_file(tmp_path, calibration_dir):
     with Recording(next(first.glob("*.mcap"))) as a, Recording(next(again.glob("*.mcap"))) as b:
         np.testing.assert_array_equal(a.joint_states(topics.EXO_JOINT_STATES).position,
                                       b.joint_states(topics.EXO_JOINT_STATES).position)  # the same session
+        import rerun as rr
+
+        from recordings.replay import _object_shape
+
+        shape = _object_shape(rr, a.metadata_values("object"))  # the replay draws the recorded glass
+        assert isinstance(shape, rr.Cylinders3D)
+    # the export's object_params carry the object's parameters
+    import pyarrow.parquet as pq
+
+    from recordings.export import ExportFilter, export
+
+    rows = pq.read_table(export([first], tmp_path / "demo", ExportFilter(), progress=False)).to_pylist()
+    assert rows and all(json.loads(r["object_params"])["height_m"] == 0.12 for r in rows)
 
 
 class _Subscriber:
