@@ -93,6 +93,9 @@ def build_scene_xml(obj=None, config: SceneConfig | None = None, timestep_s: flo
 {_indent(hand)}
 {_indent(obj_body)}
   </worldbody>
+  <contact>
+{_indent(svh_model.mjcf_contact())}
+  </contact>
   <equality>
     <weld name="wrist" body1="{WRIST_MOCAP}" body2="{HAND_ROOT}" relpose="0 0 0 1 0 0 0"
           solref="{_f(c.weld_solref)}" solimp="{_f(c.weld_solimp)}"/>

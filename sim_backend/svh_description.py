@@ -173,6 +173,23 @@ def _description() -> tuple[tuple[Link, ...], tuple[Frame, ...]]:
 
 LINKS, FRAMES = _description()
 
+#: Link pairs left out of self-collision besides parent–child pairs: joined by construction
+#: through a short link between them (closer than 1 mm at q = 0: the thumb's proximal link
+#: sits on the palm beside its base; the pinky's proximal link overlaps the curling palm part).
+SELF_COLLISION_EXCLUDED: tuple[tuple[str, str], ...] = (
+    (f"{P}base_link", f"{P}thumb_proximal"),
+    (f"{P}palm_e2", f"{P}pinky_proximal"),
+)
+
+
+def self_collision_pairs() -> tuple[tuple[str, str], ...]:
+    """Link pairs checked for self-collision, in ``LINKS`` order: every pair of links with
+    geometry except parent–child pairs and ``SELF_COLLISION_EXCLUDED``."""
+    skip = {frozenset(p) for p in SELF_COLLISION_EXCLUDED}
+    skip |= {frozenset((link.name, link.parent)) for link in LINKS if link.parent is not None}
+    named = [link.name for link in LINKS if link.geoms]
+    return tuple((a, b) for i, a in enumerate(named) for b in named[i + 1:] if frozenset((a, b)) not in skip)
+
 
 # ------------------------------------------------------------------ derived quantities
 def joint_range_rad(joint: str) -> tuple[float, float]:

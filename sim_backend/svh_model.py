@@ -23,9 +23,11 @@ from sim_backend.svh_description import (  # noqa: F401  (re-exported: the model
     Capsule,
     Frame,
     Link,
+    SELF_COLLISION_EXCLUDED,
     joint_range_rad,
     link_inertial,
     mimic_of,
+    self_collision_pairs,
 )
 
 MODEL_DIR = Path(__file__).resolve().parent / "models" / "svh"
@@ -132,7 +134,11 @@ def _mjcf_geoms(g: Capsule | Box, origin, name: str) -> list[str]:
 
 
 def mjcf_default() -> str:
-    """The ``svh`` default class tree (joints, coupling equalities, visual/collision geoms)."""
+    """The ``svh`` default class tree (joints, coupling equalities, visual/collision geoms).
+
+    Collision geoms have ``contype`` 2 and ``conaffinity`` 3: they touch the world's default
+    geoms (``contype`` 1: table, objects) and each other (self-collision) except the pairs
+    ``mjcf_contact`` excludes."""
     return f"""<default class="svh">
   <joint damping="{_f(JOINT_DAMPING_NM_S_RAD)}" armature="{_f(ARMATURE_KG_M2)}"/>
   <equality solref="{_f(COUPLING_SOLREF)}" solimp="{_f(COUPLING_SOLIMP)}"/>
@@ -140,7 +146,7 @@ def mjcf_default() -> str:
   <default class="mimic"><joint armature="{_f(MIMIC_ARMATURE_KG_M2)}" limited="false"/></default>
   <default class="visual"><geom group="2" contype="0" conaffinity="0" density="0" rgba="0.6 0.6 0.65 1"/></default>
   <default class="collision">
-    <geom group="3" contype="2" conaffinity="1" density="0" condim="4" friction="1 0.005 0.0001" rgba="0.3 0.5 0.8 0.4"/>
+    <geom group="3" contype="2" conaffinity="3" density="0" condim="4" friction="1 0.005 0.0001" rgba="0.3 0.5 0.8 0.4"/>
   </default>
 </default>"""
 
@@ -189,6 +195,14 @@ def mjcf_equality() -> str:
                      f'polycoef="0 {_f(m.multiplier)} 0 0 0"/>' for m in svh.MIMICS)
 
 
+def mjcf_contact() -> str:
+    """``<exclude>`` for every link pair left out of self-collision: parent–child pairs (MuJoCo
+    filters those itself only below a moving body, not below a hand fixed to the world) and
+    ``SELF_COLLISION_EXCLUDED``, so MuJoCo checks exactly ``self_collision_pairs()``."""
+    pairs = [(link.parent, link.name) for link in LINKS if link.parent is not None] + list(SELF_COLLISION_EXCLUDED)
+    return "\n".join(f'<exclude name="exclude_{a[len(P):]}_{b[len(P):]}" body1="{a}" body2="{b}"/>' for a, b in pairs)
+
+
 def mjcf_actuator() -> str:
     """One torque motor per channel on its master joint; ``ctrl`` = joint torque [N m]."""
     return "\n".join(f'<motor name="{P}{c}" joint="{P}{c}"/>' for c in svh.CHANNEL_NAMES)
@@ -216,6 +230,9 @@ def mjcf_text() -> str:
   <worldbody>
 {_indent(mjcf_body())}
   </worldbody>
+  <contact>
+{_indent(mjcf_contact())}
+  </contact>
   <equality>
 {_indent(mjcf_equality())}
   </equality>

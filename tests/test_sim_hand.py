@@ -37,23 +37,31 @@ def _close(hand: SimHand, targets: np.ndarray, seconds: float) -> float:
     return worst
 
 
-def _channels_touching_object(hand: SimHand) -> set[int]:
-    """Channels whose links (or links downstream of them) touch the object."""
+def _channels_touching(hand: SimHand, other: str = "object") -> set[int]:
+    """Channels whose links (or links downstream of them) touch the object (``other`` =
+    "object") or another link of the hand (``other`` = "hand": self-contact)."""
     m, d = hand.model, hand.data
     obj = m.body(OBJECT_BODY).id
+    root = m.body("Right_Hand_base_link").id
     coupling = svh.coupling_matrix()
     touching = set()
     for c in d.contact[: d.ncon]:
         b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
-        if obj not in (b1, b2):
-            continue
-        b = b2 if b1 == obj else b1
-        while b > 0:  # every joint on the path to the root carries this contact
-            if m.body_jntnum[b] and m.jnt_type[m.body_jntadr[b]] == 3:  # hinge
-                name = m.joint(m.body_jntadr[b]).name
-                row = svh.JOINT_FULL_NAMES.index(name)
-                touching.add(int(np.flatnonzero(coupling[row])[0]))
-            b = m.body_parentid[b]
+        if other == "object":
+            if obj not in (b1, b2):
+                continue
+            bodies = [b2 if b1 == obj else b1]
+        else:
+            if m.body_rootid[b1] != m.body_rootid[root] or m.body_rootid[b2] != m.body_rootid[root]:
+                continue
+            bodies = [b1, b2]
+        for b in bodies:
+            while b > 0:  # every joint on the path to the root carries this contact
+                if m.body_jntnum[b] and m.jnt_type[m.body_jntadr[b]] == 3:  # hinge
+                    name = m.joint(m.body_jntadr[b]).name
+                    row = svh.JOINT_FULL_NAMES.index(name)
+                    touching.add(int(np.flatnonzero(coupling[row])[0]))
+                b = m.body_parentid[b]
     return touching
 
 
@@ -122,9 +130,11 @@ def test_closing_on_a_sphere_saturates_the_blocked_channels_and_removing_it_free
     assert worst <= 1.0 + 1e-12, "a current exceeded its limit"
     blocked = np.abs(GRASP_TARGET_RAD - s.channel_position_rad) > 0.05
     assert blocked.sum() >= 3, s.channel_position_rad
-    touching = _channels_touching_object(hand)
+    touching = _channels_touching(hand)
+    assert len(set(np.flatnonzero(blocked).tolist()) & touching) >= 2, "the sphere blocks fewer than 2 channels"
+    fingers = _channels_touching(hand, "hand")  # a finger pressed by a finger on the sphere
     for c in np.flatnonzero(blocked):
-        assert c in touching, f"{svh.CHANNEL_NAMES[c]} is blocked without touching the sphere"
+        assert c in touching | fingers, f"{svh.CHANNEL_NAMES[c]} is blocked without touching the sphere or a finger"
         assert abs(s.channel_current_a[c]) >= 0.95 * LIMIT[c], (svh.CHANNEL_NAMES[c], s.channel_current_a[c])
     mimic_err = np.abs(s.joint_position_rad - svh.coupling_matrix() @ s.channel_position_rad).max()
     assert mimic_err < 1e-3, f"couplings slip under contact load by {mimic_err:.2e} rad"

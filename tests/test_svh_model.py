@@ -150,7 +150,7 @@ def test_every_scene_steps_two_seconds_without_warnings(rng):
 
 
 def test_the_thumb_stays_clear_of_the_palm_over_its_whole_range():
-    """Collision pairs added for the check only (the model has no self-collision): thumb
+    """Collision pairs added for the check (explicit pairs, excluded ones included): thumb
     phalanges vs both palm boxes, opposition × flexion on a 6 × 6 grid up to the limits."""
     thumb = [f"Right_Hand_thumb_{p}_col0" for p in ("proximal", "middle", "distal")]
     palm = ["Right_Hand_base_link_col0", "Right_Hand_palm_e2_col0"]
@@ -166,5 +166,6 @@ def test_the_thumb_stays_clear_of_the_palm_over_its_whole_range():
             q9[0], q9[1] = flex * svh.CHANNEL_UPPER_RAD[0], opp * svh.CHANNEL_UPPER_RAD[1]
             d.qpos[adr] = coupling @ q9
             mujoco.mj_forward(m, d)
-            depth = min((c.dist for c in d.contact[: d.ncon]), default=1.0)
+            ids = {m.geom(n).id for n in thumb + palm}
+            depth = min((c.dist for c in d.contact[: d.ncon] if {c.geom1, c.geom2} <= ids), default=1.0)
             assert depth > 0.0, f"thumb in the palm by {-depth * 1e3:.1f} mm at opposition {opp:.1f}, flexion {flex:.1f}"

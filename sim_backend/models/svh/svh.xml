@@ -10,7 +10,7 @@
       <default class="mimic"><joint armature="0.0005" limited="false"/></default>
       <default class="visual"><geom group="2" contype="0" conaffinity="0" density="0" rgba="0.6 0.6 0.65 1"/></default>
       <default class="collision">
-        <geom group="3" contype="2" conaffinity="1" density="0" condim="4" friction="1 0.005 0.0001" rgba="0.3 0.5 0.8 0.4"/>
+        <geom group="3" contype="2" conaffinity="3" density="0" condim="4" friction="1 0.005 0.0001" rgba="0.3 0.5 0.8 0.4"/>
       </default>
     </default>
   </default>
@@ -147,6 +147,30 @@
       </body>
     </body>
   </worldbody>
+  <contact>
+    <exclude name="exclude_base_link_palm_e2" body1="Right_Hand_base_link" body2="Right_Hand_palm_e2"/>
+    <exclude name="exclude_base_link_thumb_base" body1="Right_Hand_base_link" body2="Right_Hand_thumb_base"/>
+    <exclude name="exclude_thumb_base_thumb_proximal" body1="Right_Hand_thumb_base" body2="Right_Hand_thumb_proximal"/>
+    <exclude name="exclude_thumb_proximal_thumb_middle" body1="Right_Hand_thumb_proximal" body2="Right_Hand_thumb_middle"/>
+    <exclude name="exclude_thumb_middle_thumb_distal" body1="Right_Hand_thumb_middle" body2="Right_Hand_thumb_distal"/>
+    <exclude name="exclude_base_link_index_knuckle" body1="Right_Hand_base_link" body2="Right_Hand_index_knuckle"/>
+    <exclude name="exclude_index_knuckle_index_proximal" body1="Right_Hand_index_knuckle" body2="Right_Hand_index_proximal"/>
+    <exclude name="exclude_index_proximal_index_middle" body1="Right_Hand_index_proximal" body2="Right_Hand_index_middle"/>
+    <exclude name="exclude_index_middle_index_distal" body1="Right_Hand_index_middle" body2="Right_Hand_index_distal"/>
+    <exclude name="exclude_base_link_middle_proximal" body1="Right_Hand_base_link" body2="Right_Hand_middle_proximal"/>
+    <exclude name="exclude_middle_proximal_middle_middle" body1="Right_Hand_middle_proximal" body2="Right_Hand_middle_middle"/>
+    <exclude name="exclude_middle_middle_middle_distal" body1="Right_Hand_middle_middle" body2="Right_Hand_middle_distal"/>
+    <exclude name="exclude_palm_e2_ring_knuckle" body1="Right_Hand_palm_e2" body2="Right_Hand_ring_knuckle"/>
+    <exclude name="exclude_ring_knuckle_ring_proximal" body1="Right_Hand_ring_knuckle" body2="Right_Hand_ring_proximal"/>
+    <exclude name="exclude_ring_proximal_ring_middle" body1="Right_Hand_ring_proximal" body2="Right_Hand_ring_middle"/>
+    <exclude name="exclude_ring_middle_ring_distal" body1="Right_Hand_ring_middle" body2="Right_Hand_ring_distal"/>
+    <exclude name="exclude_palm_e2_pinky_knuckle" body1="Right_Hand_palm_e2" body2="Right_Hand_pinky_knuckle"/>
+    <exclude name="exclude_pinky_knuckle_pinky_proximal" body1="Right_Hand_pinky_knuckle" body2="Right_Hand_pinky_proximal"/>
+    <exclude name="exclude_pinky_proximal_pinky_middle" body1="Right_Hand_pinky_proximal" body2="Right_Hand_pinky_middle"/>
+    <exclude name="exclude_pinky_middle_pinky_distal" body1="Right_Hand_pinky_middle" body2="Right_Hand_pinky_distal"/>
+    <exclude name="exclude_base_link_thumb_proximal" body1="Right_Hand_base_link" body2="Right_Hand_thumb_proximal"/>
+    <exclude name="exclude_palm_e2_pinky_proximal" body1="Right_Hand_palm_e2" body2="Right_Hand_pinky_proximal"/>
+  </contact>
   <equality>
     <joint name="couple_j3" class="svh" joint1="Right_Hand_j3" joint2="Right_Hand_Thumb_Flexion" polycoef="0 1.01511 0 0 0"/>
     <joint name="couple_j4" class="svh" joint1="Right_Hand_j4" joint2="Right_Hand_Thumb_Flexion" polycoef="0 1.44889 0 0 0"/>
