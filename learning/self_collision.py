@@ -76,6 +76,12 @@ class SelfCollision:
         objs = self.geom_model.geometryObjects
         self._joints = np.array([[objs[p.first].parentJoint, objs[p.second].parentJoint]
                                  for p in self.geom_model.collisionPairs], dtype=int)
+        # support[j, v]: dof v moves joint j (ancestors and itself); row 0 (universe) is empty
+        self._support = np.zeros((self.model.njoints, self.model.nv))
+        for j in range(1, self.model.njoints):
+            for a in self.model.supports[j]:
+                if a > 0:
+                    self._support[j, self.model.joints[a].idx_v] = 1.0
         # q_pin = C q9: pinocchio's joint order from the SVH's couplings (mimics included)
         a = svh.coupling_matrix()
         self.coupling = np.zeros((self.model.nq, svh.N_CHANNELS))
@@ -115,23 +121,17 @@ class SelfCollision:
         return np.array(idx, dtype=int), Distances(d[idx], p1, p2, n)
 
     def jacobian_q(self, q9_rad, idx, dist: Distances) -> np.ndarray:
-        """Analytic ``∂d/∂q₉`` (len(idx), 9) [m/rad] of pairs ``idx`` from their witness points."""
-        pin = self._pin
-        q = self.q_pin(q9_rad)
-        pin.computeJointJacobians(self.model, self.data, q)
-        jac = {}
-        out = np.zeros((len(idx), self.model.nv))
-        for row, k in enumerate(idx):
-            for side, p, sign in ((0, dist.p1_m[row], -1.0), (1, dist.p2_m[row], 1.0)):
-                jid = int(self._joints[k, side])
-                if jid == 0:
-                    continue
-                if jid not in jac:
-                    jac[jid] = pin.getJointJacobian(self.model, self.data, jid, pin.LOCAL_WORLD_ALIGNED)
-                j6 = jac[jid]
-                r = p - self.data.oMi[jid].translation
-                jp = j6[:3] - np.cross(r, j6[3:].T).T  # J_v − [r]ₓ J_ω
-                out[row] += sign * dist.normal[row] @ jp
+        """Analytic ``∂d/∂q₉`` (len(idx), 9) [m/rad] of pairs ``idx`` from their witness points.
+
+        With pinocchio's world-frame joint Jacobians ``J = [J_v; J_ω]`` (a point p moves at
+        ``J_v + ω × p``), each side adds ``± (nᵀ J_v + (p × n)ᵀ J_ω)`` over its joint's support."""
+        self._pin.computeJointJacobians(self.model, self.data, self.q_pin(q9_rad))
+        J = self.data.J  # (6, nv), world frame
+        idx = np.asarray(idx, dtype=int)
+        out = np.zeros((idx.size, self.model.nv))
+        for side, p, sign in ((0, dist.p1_m, -1.0), (1, dist.p2_m, 1.0)):
+            w = np.hstack([dist.normal, np.cross(p, dist.normal)])  # (k, 6)
+            out += sign * (w @ J) * self._support[self._joints[idx, side]]
         return out @ self.coupling
 
     def jacobian_s(self, space, s, idx=None, below_m: float = np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
