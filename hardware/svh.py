@@ -105,3 +105,18 @@ def joint_positions_from_channels(q_channels_rad: np.ndarray) -> np.ndarray:
 def joint_upper_rad() -> np.ndarray:
     """Upper limit of every joint (20,) [rad]: a mimic's is multiplier × master's."""
     return coupling_matrix() @ CHANNEL_UPPER_RAD
+
+
+#: Largest position step of each channel's position controller (``dwmx`` [ticks/s], the
+#: vendor driver's defaults; ``shared/reference/svh_protocol.md`` §5), read here as ticks per
+#: second with the 1 ms time base (*unverified* reading: it gives 0.3–1.3 rad/s, a full stroke
+#: in about 1–3 s).
+POSITION_STEP_TICKS_PER_S = np.array([65000, 50000, 45000, 40000, 45000, 40000, 45000, 45000, 25000], dtype=float)
+
+#: Channel velocity limit [rad/s]: ``dwmx × |rad/tick|``.
+MAX_VELOCITY_RAD_S = POSITION_STEP_TICKS_PER_S * np.abs(RAD_PER_TICK)
+
+#: Channel acceleration [rad/s²] and jerk [rad/s³] limits for planned motions. No published
+#: value: our choice (*unverified*), full speed in 0.1 s and full acceleration in 0.05 s.
+MAX_ACCELERATION_RAD_S2 = MAX_VELOCITY_RAD_S / 0.1
+MAX_JERK_RAD_S3 = MAX_ACCELERATION_RAD_S2 / 0.05
