@@ -18,7 +18,7 @@ import numpy as np
 from hardware import svh
 from hardware.types import check_hand_targets
 from learning.errors import LearningError
-from teleop import codec, topics
+from teleop.bus import codec, topics
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ from learning.errors import LearningError
 from learning.execution import GraspExecutor, MotionLimits, plan_motion
 from sim_backend.cli import GRASP_TARGET_RAD
 from sim_backend.sim_hand import SimHand
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from teleop.bus import LocalBus
 from teleop.nodes.hand_node import HandNode
 
