@@ -130,7 +130,7 @@ class SelfCollision:
         idx = np.asarray(idx, dtype=int)
         out = np.zeros((idx.size, self.model.nv))
         for side, p, sign in ((0, dist.p1_m, -1.0), (1, dist.p2_m, 1.0)):
-            w = np.hstack([dist.normal, np.cross(p, dist.normal)])  # (k, 6)
+            w = np.hstack([dist.normal, _cross(p, dist.normal)])  # (k, 6)
             out += sign * (w @ J) * self._support[self._joints[idx, side]]
         return out @ self.coupling
 
@@ -153,6 +153,12 @@ class SelfCollision:
             cols.append((self.distances(space.inverse_transform(s + e))
                          - self.distances(space.inverse_transform(s - e))) / (2.0 * eps))
         return np.column_stack(cols)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise ``a × b`` of (k, 3) arrays (np.cross's overhead dominates at this size)."""
+    return np.column_stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]])
 
 
 def _fuse_capsules(raw, pin):

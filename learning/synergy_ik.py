@@ -56,11 +56,11 @@ class IKConfig:
 
     margin_m: float = 1e-3
     activation_m: float = 0.01
-    max_step: float = 0.2
+    max_step: float = 0.4
     damping: float = 1e-6
     slack_weight: float = 1e4
     max_iterations: int = 100
-    tol: float = 1e-7
+    tol: float = 1e-5
     constraint_tol_m: float = 1e-5
     use_box: bool = False
     n_restarts: int = 4
@@ -196,12 +196,13 @@ class SynergyIK:
         if s.shape != (l,) or not np.all(np.isfinite(s)):
             raise LearningError(f"s0 must be {l} finite synergy coordinates, got {np.asarray(s0).shape}")
         qp_time, iterations = 0.0, 0
+        radius, last = c.max_step, np.zeros(l)
         for iterations in range(1, c.max_iterations + 1):
             r, J = task.residual_jacobian(self, s)
             P, q = self._cost(r, J)
             G, h = self._constraints(s)
-            lb = np.append(np.full(l, -c.max_step), 0.0)
-            ub = np.append(np.full(l, c.max_step), np.inf)
+            lb = np.append(np.full(l, -radius), 0.0)
+            ub = np.append(np.full(l, radius), np.inf)
             t0 = time.perf_counter()
             x = qpsolvers.solve_qp(P, q, G, h, lb=lb, ub=ub, solver=c.solver)
             qp_time += time.perf_counter() - t0
@@ -211,6 +212,9 @@ class SynergyIK:
             s = s + x[:l]
             if np.max(np.abs(x[:l])) < c.tol:
                 break
+            if x[:l] @ last < 0.0:  # the step turned back: zig-zag between constraints, shrink
+                radius *= 0.5
+            last = x[:l]
         r, _ = task.residual_jacobian(self, s)
         q9 = self.space.inverse_transform(s)
         d_min = float(self.collision.distances(q9).min())

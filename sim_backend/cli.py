@@ -20,7 +20,7 @@ from hardware import svh
 GRASP_X_M, GRASP_Z_M, PALM_FACE_Y_M, PRESS_M = -0.01, 0.10, 0.019, 0.008
 #: Closing posture: near the upper limits, where the fingers stay clear of each other in free
 #: air, also on the way there (≥ 1 mm apart: full closure with spread 0 puts the middle finger into the ring finger
-#: and the thumb tip into the index; ``tests/test_self_collision.py`` checks the clearance).
+#: and the thumb tip into the index; ``tests/test_synergy_ik.py`` checks the clearance).
 GRASP_TARGET_RAD = svh.CHANNEL_UPPER_RAD * np.array([1, 0.6, 1, 0.6, 1, 0.6, 1, 1, 0.3])
 PALM_DOWN_R = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # hand → world
 
