@@ -1,5 +1,6 @@
 """Learning: CPD, PCA-EM, the category shape space and single-view inference, object
-generation and perception (later: synergies, synergy IK, the GP learner, experiments).
+generation and perception, synergies, synergy IK and grasp execution (later: the GP
+learner, experiments).
 
 Public names are imported on first use, so that ``import learning.errors`` or the CLI's
 ``--help`` does not pull in scipy and open3d.
@@ -31,6 +32,15 @@ _LAZY: dict[str, str] = {
     "ShapeSpace": "learning.shape_space",
     "ShapeSpaceConfig": "learning.shape_space",
     "SynergySpace": "learning.synergies",
+    "SelfCollision": "learning.self_collision",
+    "FingertipTarget": "learning.synergy_ik",
+    "IKConfig": "learning.synergy_ik",
+    "IKResult": "learning.synergy_ik",
+    "SynergyIK": "learning.synergy_ik",
+    "SynergyTarget": "learning.synergy_ik",
+    "GraspExecutor": "learning.execution",
+    "MotionLimits": "learning.execution",
+    "plan_motion": "learning.execution",
 }
 
 __all__ = sorted(_LAZY)
