@@ -76,6 +76,18 @@ def test_mujoco_checks_exactly_the_self_collision_pairs(collision):
     assert thumb_ring and min(thumb_ring) < -5e-3
 
 
+def test_excluded_pairs_are_the_ones_joined_by_construction(collision):
+    """Every checked pair is > 1 mm apart at q = 0; the two excluded non-adjacent pairs are not."""
+    assert collision.distances(np.zeros(svh.N_CHANNELS)).min() > 1e-3
+    both = SelfCollision(pairs=svh_model.SELF_COLLISION_EXCLUDED)
+    assert np.all(both.distances(np.zeros(svh.N_CHANNELS)) < 1e-3)
+    assert collision.n_pairs == len(svh_model.self_collision_pairs()) == 188
+    with pytest.raises(LearningError, match="expected 9 finite channel angles"):
+        collision.distances(np.zeros(8))
+    with pytest.raises(LearningError, match="no collision geometry"):
+        SelfCollision(pairs=(("Right_Hand_base_link", "Right_Hand_index_tip"),))
+
+
 def test_home_and_closing_postures_are_clear(collision):
     assert collision.distances(np.zeros(svh.N_CHANNELS)).min() > 2e-3
     assert collision.distances(GRASP_TARGET_RAD).min() > 1e-3
