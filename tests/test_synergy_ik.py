@@ -170,6 +170,15 @@ def test_fingertip_task_reaches_a_reachable_tip_position(space, ik):
     np.testing.assert_allclose(task.positions_m(ik, res.s), p_goal, atol=1e-4)
 
 
+def test_the_optional_box_holds(space, collision):
+    ik = SynergyIK(space, IKConfig(use_box=True), collision=collision)
+    outside = space.s_max_ + 0.3 * (space.s_max_ - space.s_min_)
+    res = ik.solve(outside, s0=ik.anchors()[0])
+    assert res.converged
+    assert np.all(res.s <= space.s_max_ + 1e-9) and np.all(res.s >= space.s_min_ - 1e-9)
+    assert np.any(np.isclose(res.s, space.s_max_, atol=1e-6))  # pressed against the box, not inside
+
+
 def test_bad_input_is_a_clear_error(space, ik):
     with pytest.raises(LearningError, match="finite synergy"):
         ik.solve(np.full(space.n_components, np.nan))
