@@ -5,7 +5,8 @@ The synergy space is fit on the Feix + open postures (nominal joint mapping, as 
 tests); targets are self-colliding synergies from its box (fixed seed). Prints medians and
 95th percentiles of: the QP solve per iteration (qpsolvers + daqp), one evaluation of all
 pair distances (pinocchio + coal), one constraint Jacobian (witness points), and the whole
-``SynergyIK.solve`` per target, plus iterations and restarts. Aims: QP ≤ 50 µs per
+``SynergyIK.solve`` per target (wall and thread CPU time: on a loaded machine the wall time
+includes waiting for a core), plus iterations and restarts. Aims: QP ≤ 50 µs per
 iteration, whole IK ≤ 5 ms per grasp. The machine is shared: numbers move with its load.
 """
 
@@ -49,20 +50,24 @@ def main() -> None:
         t0 = time.perf_counter()
         collision.jacobian_s(space, s, below_m=ik.config.activation_m)
         t_jac.append(time.perf_counter() - t0)
-    results, wall = [], []
+    results, wall, cpu = [], [], []
     for s in targets:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         results.append(ik.solve(s))
         wall.append(time.perf_counter() - t0)
-    qp_per_iter = [r.qp_time_s / r.iterations for r in results]
+        cpu.append(time.thread_time() - c0)
+    qp_per_iter = [r.qp_time_s / r.total_iterations for r in results]
     print(f"{'':<38}{'median':>10}{'p95':>10}")
     _stats("QP per iteration (qpsolvers+daqp)", qp_per_iter)
     _stats("all pair distances (coal)", t_dist)
     _stats("distances + constraint Jacobian", t_jac)
-    _stats("whole IK per grasp", wall, unit="ms")
-    first = [w for w, r in zip(wall, results) if r.restarts == 0]
+    _stats("whole IK per grasp (wall)", wall, unit="ms")
+    _stats("whole IK per grasp (thread CPU time)", cpu, unit="ms")
+    first = [c for c, r in zip(cpu, results) if r.restarts == 0]
     if first:
-        _stats("whole IK, solved without restart", first, unit="ms")
+        _stats("  CPU, solved without restart", first, unit="ms")
+    print(f"per iteration, CPU: {np.sum(cpu) / np.sum([r.total_iterations for r in results]) * 1e6:.0f} us "
+          "(mean over every run, restarts included)")
     its = np.array([r.iterations for r in results])
     print(f"iterations: median {np.median(its):.0f}, max {its.max()}; restarts used by "
           f"{sum(r.restarts > 0 for r in results)}/{len(results)}; converged {sum(r.converged for r in results)}/{len(results)}; "

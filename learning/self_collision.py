@@ -90,10 +90,45 @@ class SelfCollision:
             if jid >= self.model.njoints:
                 raise LearningError(f"{path}: joint {name} is missing; regenerate with python -m sim_backend.svh_model")
             self.coupling[self.model.joints[jid].idx_q] = a[row]
+        self._reach = self._pair_reach()
+
+    def _pair_reach(self) -> np.ndarray:
+        """``R`` (P, nv) [m/rad]: moving dof v by δ changes pair k's distance by at most
+        ``R[k, v] |δ|``. Only joints that move one side and not the other count (a common
+        ancestor moves both rigidly); ``R`` is the chain length from that joint's origin to
+        the geometry's joint plus the geometry's bounding radius there, constant in q."""
+        pin, m = self._pin, self.model
+        d0 = m.createData()
+        pin.forwardKinematics(m, d0, np.zeros(m.nq))
+        objs = self.geom_model.geometryObjects
+
+        def reach_from(g) -> dict[int, float]:
+            o = objs[g]
+            o.geometry.computeLocalAABB()
+            extent = float(np.linalg.norm(o.placement.act(o.geometry.aabb_center)) + o.geometry.aabb_radius)
+            out, chain, j = {}, 0.0, o.parentJoint
+            while j > 0:
+                out[j] = chain + extent
+                parent = m.parents[j]
+                chain += float(np.linalg.norm(d0.oMi[j].translation - d0.oMi[parent].translation))
+                j = parent
+            return out
+
+        reach = [reach_from(g) for g in range(len(objs))]
+        R = np.zeros((len(self.geom_model.collisionPairs), m.nv))
+        for k, cp in enumerate(self.geom_model.collisionPairs):
+            ra, rb = reach[cp.first], reach[cp.second]
+            for j in set(ra) ^ set(rb):
+                R[k, m.joints[j].idx_v] = ra.get(j, rb.get(j))
+        return R
 
     @property
     def n_pairs(self) -> int:
         return len(self.pair_links)
+
+    def new_cache(self) -> "PairCache":
+        """An empty ``PairCache`` for a sequence of nearby ``evaluate`` calls."""
+        return PairCache(self.n_pairs, self.model.nq)
 
     def q_pin(self, q9_rad) -> np.ndarray:
         """Pinocchio configuration (20,) [rad] of channel angles (9,) [rad]."""
@@ -108,12 +143,25 @@ class SelfCollision:
         self._pin.computeDistances(self.model, self.data, self.geom_model, self.geom_data, self.q_pin(q9_rad))
         return np.array([r.min_distance for r in self.geom_data.distanceResults])
 
-    def evaluate(self, q9_rad, below_m: float = np.inf) -> tuple[np.ndarray, Distances]:
+    def evaluate(self, q9_rad, below_m: float = np.inf, cache: "PairCache | None" = None) -> tuple[np.ndarray, Distances]:
         """(indices, ``Distances``) of the pairs closer than ``below_m`` [m] at (9,) [rad].
 
-        Also leaves the kinematics of ``q9_rad`` in ``self.data`` for ``jacobian_q``."""
-        d = self.distances(q9_rad)
-        idx = [int(k) for k in np.flatnonzero(d < below_m)]
+        With a ``cache`` (of earlier calls on the way to ``q9_rad``), a pair is only
+        re-evaluated when its lower bound ``d_cached − Σ R |q − q_cached|`` (``_pair_reach``)
+        falls under ``below_m``: the others cannot be closer than ``below_m``."""
+        if cache is None:
+            d = self.distances(q9_rad)
+            idx = [int(k) for k in np.flatnonzero(d < below_m)]
+        else:
+            pin = self._pin
+            q = self.q_pin(q9_rad)
+            need = np.flatnonzero(cache.lower_bound_m(q, self._reach) < below_m)
+            pin.updateGeometryPlacements(self.model, self.data, self.geom_model, self.geom_data, q)
+            d = np.full(self.n_pairs, np.inf)
+            for k in need.tolist():
+                d[k] = pin.computeDistance(self.geom_model, self.geom_data, k).min_distance
+            cache.d_m[need], cache.q_ref[need] = d[need], q
+            idx = [int(k) for k in need[d[need] < below_m]]
         res = self.geom_data.distanceResults
         p1 = np.array([res[k].getNearestPoint1() for k in idx]).reshape(-1, 3)
         p2 = np.array([res[k].getNearestPoint2() for k in idx]).reshape(-1, 3)
@@ -134,10 +182,12 @@ class SelfCollision:
             out += sign * (w @ J) * self._support[self._joints[idx, side]]
         return out @ self.coupling
 
-    def jacobian_s(self, space, s, idx=None, below_m: float = np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(indices, d (k,) [m], analytic ``∂d/∂s`` (k, l)) at synergy ``s`` of ``space``."""
+    def jacobian_s(self, space, s, idx=None, below_m: float = np.inf,
+                   cache: "PairCache | None" = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(indices, d (k,) [m], analytic ``∂d/∂s`` (k, l)) of the pairs closer than ``below_m``
+        at synergy ``s`` of ``space`` (``cache``: see ``evaluate``)."""
         q9 = space.inverse_transform(np.asarray(s, dtype=float))
-        k, dist = self.evaluate(q9, below_m)
+        k, dist = self.evaluate(q9, below_m, cache)
         if idx is not None:
             keep = np.isin(k, idx)
             k, dist = k[keep], Distances(*(x[keep] for x in (dist.d_m, dist.p1_m, dist.p2_m, dist.normal)))
@@ -153,6 +203,19 @@ class SelfCollision:
             cols.append((self.distances(space.inverse_transform(s + e))
                          - self.distances(space.inverse_transform(s - e))) / (2.0 * eps))
         return np.column_stack(cols)
+
+
+class PairCache:
+    """Each pair's last evaluated distance ``d_m`` (P,) [m] and the configuration ``q_ref``
+    (P, nq) it was evaluated at; a fresh cache (``-inf``) makes ``evaluate`` check every pair."""
+
+    def __init__(self, n_pairs: int, nq: int) -> None:
+        self.d_m = np.full(n_pairs, -np.inf)
+        self.q_ref = np.zeros((n_pairs, nq))
+
+    def lower_bound_m(self, q: np.ndarray, reach: np.ndarray) -> np.ndarray:
+        """Lower bound (P,) [m] of every pair's distance at ``q`` (20,)."""
+        return self.d_m - np.sum(reach * np.abs(q - self.q_ref), axis=1)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

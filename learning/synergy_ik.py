@@ -10,7 +10,9 @@ From ``s₀`` the solver iterates ``s ← s + Δs``, each step the QP
 
 with the task residual ``r`` and Jacobian ``J`` (a synergy target: ``r = s − s*``, ``J = I``;
 fingertips: ``r = p(s) − p*``, ``J = J_tip · C · L``), the self-collision distances ``d_k``
-and their synergy Jacobians ``G_k = ∂d_k/∂s`` (witness points, ``learning.self_collision``),
+and their synergy Jacobians ``G_k = ∂d_k/∂s`` (witness points, ``learning.self_collision``;
+a pair is re-evaluated only when a bound on its motion since its last evaluation says it
+may have come within ``activation_m``),
 a damping ``λ`` and an elastic slack ``t`` (exact L1 penalty ``w``: zero whenever the
 linearised constraints can be met) that keeps every QP feasible when ``s`` starts in
 collision or outside the limits. Solved with qpsolvers' daqp backend; it
@@ -85,7 +87,8 @@ class IKResult:
     """``s`` (l,), its channel angles ``q_rad`` (9,) [rad], ``iterations``, the smallest pair
     distance ``min_distance_m`` [m], ``limit_violation_rad`` (largest, 0 inside), the final
     ``task_error`` (‖r‖), ``converged``, the time spent in the QP solver ``qp_time_s`` and the
-    number of ``restarts`` from anchors (0: solved from the given start)."""
+    number of ``restarts`` from anchors (0: solved from the given start), and
+    ``total_iterations`` over every run ``solve`` made."""
 
     s: np.ndarray
     q_rad: np.ndarray
@@ -96,6 +99,7 @@ class IKResult:
     converged: bool
     qp_time_s: float
     restarts: int = 0
+    total_iterations: int = 0
 
 
 class SynergyTarget:
@@ -180,13 +184,15 @@ class SynergyIK:
             return best
         anchors = self.anchors()
         order = np.argsort(np.linalg.norm(anchors - target.s_target, axis=1))[: self.config.n_restarts]
-        qp_time = best.qp_time_s
+        qp_time, total = best.qp_time_s, best.iterations
         for k, a in enumerate(anchors[order], start=1):
             res = self.solve_task(target, a)
             qp_time += res.qp_time_s
+            total += res.iterations
             if res.converged and (not best.converged or res.task_error < best.task_error):
                 best = replace(res, restarts=k)
-        return replace(best, qp_time_s=qp_time, restarts=max(best.restarts, 0) if best.converged else len(order))
+        return replace(best, qp_time_s=qp_time, total_iterations=total,
+                       restarts=best.restarts if best.converged else len(order))
 
     def solve_task(self, task, s0) -> IKResult:
         """Minimise ``task``'s residual from ``s0`` (l,) under the constraints."""
@@ -197,10 +203,11 @@ class SynergyIK:
             raise LearningError(f"s0 must be {l} finite synergy coordinates, got {np.asarray(s0).shape}")
         qp_time, iterations = 0.0, 0
         radius, last = c.max_step, np.zeros(l)
+        cache = self.collision.new_cache()
         for iterations in range(1, c.max_iterations + 1):
             r, J = task.residual_jacobian(self, s)
             P, q = self._cost(r, J)
-            G, h = self._constraints(s)
+            G, h = self._constraints(s, cache)
             lb = np.append(np.full(l, -radius), 0.0)
             ub = np.append(np.full(l, radius), np.inf)
             t0 = time.perf_counter()
@@ -222,7 +229,8 @@ class SynergyIK:
         box = float(np.max(np.maximum(self.space.s_min_ - s, 0) + np.maximum(s - self.space.s_max_, 0))) if c.use_box else 0.0
         converged = (iterations < c.max_iterations or np.max(np.abs(x[:l])) < c.tol) and \
             d_min >= c.margin_m - c.constraint_tol_m and viol <= 1e-9 and box <= 1e-9
-        return IKResult(s, q9, iterations, d_min, viol, float(np.linalg.norm(r)), bool(converged), qp_time)
+        return IKResult(s, q9, iterations, d_min, viol, float(np.linalg.norm(r)), bool(converged), qp_time,
+                        total_iterations=iterations)
 
     def _cost(self, r: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``P`` (l+1, l+1), ``q`` (l+1,) over ``x = [Δs, t]``."""
@@ -232,11 +240,11 @@ class SynergyIK:
         P[l, l] = 1.0
         return P, np.append(J.T @ r, c.slack_weight)
 
-    def _constraints(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _constraints(self, s: np.ndarray, cache) -> tuple[np.ndarray, np.ndarray]:
         """``G x ≤ h`` over ``x = [Δs, t]``: collisions, channel limits, optional box."""
         c, L = self.config, self._L
         q9 = self.space.inverse_transform(s)
-        _, d, Gd = self.collision.jacobian_s(self.space, s, below_m=c.activation_m)
+        _, d, Gd = self.collision.jacobian_s(self.space, s, below_m=c.activation_m, cache=cache)
         blocks = [(-Gd, d - c.margin_m), (L, svh.CHANNEL_UPPER_RAD - q9), (-L, q9 - svh.CHANNEL_LOWER_RAD)]
         if c.use_box:
             eye = np.eye(s.size)
