@@ -88,6 +88,23 @@ def test_excluded_pairs_are_the_ones_joined_by_construction(collision):
         SelfCollision(pairs=(("Right_Hand_base_link", "Right_Hand_index_tip"),))
 
 
+def test_the_cached_evaluation_finds_the_same_near_pairs(collision):
+    """A random walk: the lazily re-evaluated near pairs equal a full evaluation's at every step,
+    and the motion bound holds on every pair."""
+    rng = np.random.default_rng(4)
+    cache = collision.new_cache()
+    q = 0.5 * svh.CHANNEL_UPPER_RAD
+    for _ in range(60):
+        q = np.clip(q + rng.normal(0.0, 0.05, 9), 0.0, svh.CHANNEL_UPPER_RAD)
+        full_idx, full = collision.evaluate(q, 0.01)
+        d_all = collision.distances(q)
+        assert np.all(cache.lower_bound_m(collision.q_pin(q), collision._reach) <= d_all + 1e-12)
+        idx, dist = collision.evaluate(q, 0.01, cache)
+        assert idx.tolist() == full_idx.tolist()
+        np.testing.assert_allclose(dist.d_m, full.d_m, atol=1e-12)
+        np.testing.assert_allclose(dist.p1_m, full.p1_m, atol=1e-12)
+
+
 def test_home_and_closing_postures_are_clear(collision):
     assert collision.distances(np.zeros(svh.N_CHANNELS)).min() > 2e-3
     assert collision.distances(GRASP_TARGET_RAD).min() > 1e-3
