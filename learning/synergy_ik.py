@@ -41,6 +41,10 @@ from learning.errors import LearningError
 from learning.self_collision import SelfCollision
 
 
+#: Most candidate points ``SynergyIK.anchors`` checks for collision.
+MAX_ANCHOR_CANDIDATES = 2401
+
+
 @dataclass(frozen=True)
 class IKConfig:
     """Solver settings (SI units; synergy coordinates are in rad of channel motion).
@@ -165,14 +169,20 @@ class SynergyIK:
         self._anchors = None
 
     def anchors(self) -> np.ndarray:
-        """Collision-free synergy points (m, l) on a grid over the demonstrations' box (built once)."""
+        """Collision-free synergy points (m, l) over the demonstrations' box (built once): a grid
+        of ``anchor_grid`` points per axis, or, when that grid would exceed ``MAX_ANCHOR_CANDIDATES``
+        points (l ≥ 5), as many uniform samples (seed 0)."""
         if self._anchors is None:
             c, sp = self.config, self.space
-            axes = [np.linspace(lo, hi, c.anchor_grid) for lo, hi in zip(sp.s_min_, sp.s_max_)]
-            grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes))
+            l = sp.s_min_.size
+            if c.anchor_grid**l <= MAX_ANCHOR_CANDIDATES:
+                axes = [np.linspace(lo, hi, c.anchor_grid) for lo, hi in zip(sp.s_min_, sp.s_max_)]
+                grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, l)
+            else:
+                grid = np.random.default_rng(0).uniform(sp.s_min_, sp.s_max_, (MAX_ANCHOR_CANDIDATES, l))
             grid = grid[sp.channel_limits_violation(grid).max(axis=1) == 0.0]
             free = [g for g in grid if self.collision.distances(sp.inverse_transform(g)).min() >= 2.0 * c.margin_m]
-            self._anchors = np.array(free).reshape(-1, len(axes))
+            self._anchors = np.array(free).reshape(-1, l)
         return self._anchors
 
     def solve(self, s_target, s0=None) -> IKResult:
