@@ -99,6 +99,23 @@ class GraspExecutor:
         self._k = 0
         self.sent = 0
 
+    def move_to(self, state, target_rad, limits: MotionLimits | None = None) -> Motion:
+        """Plan from a ``HandState`` (its channel positions and velocities) to ``target_rad``
+        (9,) [rad] at the teleop rate and start streaming it; returns the motion."""
+        motion = plan_motion(state.channel_position_rad, target_rad, v0_rad_s=state.channel_velocity_rad_s,
+                             limits=limits)
+        self.start(motion)
+        return motion
+
+    def run(self, wait) -> int:
+        """Stream the whole motion in real time: ``step()``, then ``wait()`` (e.g. a
+        ``teleop.rate.RateLimiter(100, clock).sleep``), until done; returns commands sent."""
+        n = 0
+        while self.step():
+            n += 1
+            wait()
+        return n
+
     def start(self, motion: Motion) -> None:
         if motion.q_rad.shape[1:] != (svh.N_CHANNELS,) or not np.all(np.isfinite(motion.q_rad)):
             raise LearningError(f"a motion needs finite (n, {svh.N_CHANNELS}) positions, got {motion.q_rad.shape}")

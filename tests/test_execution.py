@@ -41,8 +41,7 @@ def test_the_hand_node_executes_a_streamed_motion_within_limits():
     executor = GraspExecutor(bus, clock)
     q0 = hand.driver.read().channel_position_rad
     target = GRASP_TARGET_RAD
-    motion = plan_motion(q0, target)
-    executor.start(motion)
+    motion = executor.move_to(hand.driver.read(), target)
     per_command = int(round(motion.period_s / hand.period_s))
     settle_s = 1.0
     for k in range(int(round((motion.duration_s + settle_s) / hand.period_s))):
@@ -77,6 +76,19 @@ def test_a_motion_from_a_moving_state_is_continuous_and_within_limits():
         np.testing.assert_allclose(m.v_rad_s[-1], 0.0, atol=1e-9)
         # the first sample continues the current motion (one period at ≈ v0)
         np.testing.assert_allclose(m.q_rad[0], q0 + v0 * m.period_s, atol=0.5 * lim.acceleration_rad_s2[0] * m.period_s**2 + 1e-9)
+
+
+def test_run_streams_in_real_time_with_an_injected_wait():
+    clock, bus = SimClock(), LocalBus()
+    stamps = []
+    bus.subscribe(topics.HAND_COMMANDS,
+                  lambda key, data: stamps.append(codec.joint_state_arrays(codec.decode(codec.JOINT_STATE, data)).stamp_s))
+    executor = GraspExecutor(bus, clock)
+    executor.start(plan_motion(np.zeros(9), 0.3 * svh.CHANNEL_UPPER_RAD))
+    n = executor.run(lambda: clock.advance_s(0.01))
+    assert n == executor.sent == len(stamps) > 10
+    np.testing.assert_allclose(np.diff(stamps), 0.01, atol=1e-9)  # one command per teleop period
+    assert not executor.step()
 
 
 def test_bad_input_is_a_clear_error():
