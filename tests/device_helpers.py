@@ -47,3 +47,31 @@ def succeeds(call) -> bool:
         return True
     except Exception:  # noqa: BLE001
         return False
+
+
+def run_node_acked(argv: list[str], name: str, timeout_s: float = 90.0):
+    """Run ``exograsp node NAME ...`` (``argv`` after ``node``) as a process and acknowledge
+    its READY as a session does (a node's loop starts on the session's CONTROL); returns
+    the finished ``subprocess.CompletedProcess``-like (returncode, stdout, stderr)."""
+    import os
+    import subprocess
+    import sys
+
+    from teleop.bus import BusConfig, ZenohBus
+    from teleop.bus.handshake import ReadyBoard
+
+    endpoint = free_endpoint()
+    proc = subprocess.Popen([sys.executable, "-m", "exograsp", "node", *argv, "--listen", endpoint],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ})
+    try:
+        with ZenohBus(BusConfig(connect=(endpoint,))) as bus:
+            board = ReadyBoard(bus)
+            if board.wait_for(lambda ready: name in ready, timeout_s):
+                board.ack([name])
+            out, err = proc.communicate(timeout=timeout_s)
+            board.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)

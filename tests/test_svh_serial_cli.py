@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from tests.device_helpers import free_endpoint
+from tests.device_helpers import free_endpoint, run_node_acked
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
@@ -24,9 +24,7 @@ def test_the_hand_node_runs_on_the_serial_driver_against_the_emulator(tmp_path):
     try:
         assert emu.stdout.readline().strip() == str(link)
         assert os.path.realpath(link).startswith("/dev/pts/")
-        node = subprocess.run([sys.executable, "-m", "exograsp", "node", "hand", "--driver", "svh-serial",
-                               "--port", str(link), "--duration", "2", "--listen", free_endpoint()],
-                              capture_output=True, text=True, timeout=90)
+        node = run_node_acked(["hand", "--driver", "svh-serial", "--port", str(link), "--duration", "2"], "hand")
         assert node.returncode == 0, node.stderr[-2000:]
         summary = json.loads(node.stdout.strip().splitlines()[-1])
         assert summary["event"] == "stopped" and summary["driver"] == "SvhSerialHand", summary

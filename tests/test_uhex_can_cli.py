@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from tests.device_helpers import free_endpoint, free_udp_port
+from tests.device_helpers import free_endpoint, free_udp_port, run_node_acked
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
@@ -28,10 +28,9 @@ def test_the_exo_node_runs_on_the_can_driver_against_the_emulator():
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ})
     try:
         assert emu.stdout.readline().split() == ["udp_multicast", can[3]]
-        node = subprocess.run([sys.executable, "-m", "exograsp", "node", "exo", "--driver", "uhex-can", *can,
-                               "--set", "exo.options.state_timeout_s=0.5", "--set", "exo.options.heartbeat_timeout_s=0.5",  # loaded CI
-                               "--duration", "2", "--listen", free_endpoint()],
-                              capture_output=True, text=True, timeout=90)
+        node = run_node_acked(["exo", "--driver", "uhex-can", *can, "--duration", "2",
+                               "--set", "exo.options.state_timeout_s=2.0", "--set", "exo.options.heartbeat_timeout_s=2.0"],
+                              "exo")  # (generous staleness limits: a loaded CI machine)
         assert node.returncode == 0, node.stderr[-2000:]
         summary = json.loads(node.stdout.strip().splitlines()[-1])
         assert summary["event"] == "stopped" and summary["driver"] == "UHexCanExo", summary
