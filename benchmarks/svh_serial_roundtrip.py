@@ -31,6 +31,7 @@ import numpy as np
 from hardware.clock import WallClock
 from hardware.svh_serial import SvhSerialConfig, SvhSerialHand
 from hardware.svh_serial import protocol as p
+from hardware.svh_serial.link import ReplyTimeoutError
 from hardware.types import HandCommand
 
 
@@ -47,13 +48,17 @@ def _emulator() -> tuple[subprocess.Popen, str]:
 def roundtrips(drv: SvhSerialHand, seconds: float) -> None:
     drv.stop_stream()
     targets = p.pack_targets_all(drv.tick_map.idle_ticks)
-    lat, t_end = [], time.perf_counter() + seconds
+    lat, lost, t_end = [], 0, time.perf_counter() + seconds
     while time.perf_counter() < t_end:
         t0 = time.perf_counter()
-        drv.send(p.Cmd.SET_CONTROL_COMMAND_ALL, 0, targets, retries=0)
+        try:
+            drv.send(p.Cmd.SET_CONTROL_COMMAND_ALL, 0, targets, retries=0)
+        except ReplyTimeoutError:
+            lost += 1
+            continue
         lat.append(time.perf_counter() - t0)
     print(f"1. back-to-back round trips: {len(lat) / seconds:.0f} /s (target >= 500); latency {_pct(lat, (50, 99))}, "
-          f"max {max(lat) * 1e3:.2f} ms", flush=True)
+          f"max {max(lat) * 1e3:.2f} ms; {lost} replies later than the 50 ms timeout", flush=True)
 
 
 def stream_rate(port: str, seconds: float, window: int) -> None:
