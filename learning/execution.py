@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from ruckig import InputParameter, OutputParameter, Result, Ruckig
 
 from hardware import svh
 from hardware.types import check_hand_targets
@@ -57,8 +58,6 @@ def plan_motion(q0_rad, target_rad, v0_rad_s=None, a0_rad_s2=None, limits: Motio
     """Ruckig's time-optimal, synchronised, jerk-limited motion from ``q0`` (9,) [rad] (with
     ``v0``, ``a0``, default 0) to ``target_rad`` (9,) at rest; targets outside the channel
     ranges are an error (clip them first: a plan must not rely on the driver's clipping)."""
-    from ruckig import InputParameter, OutputParameter, Result, Ruckig
-
     if not 0.0 < period_s <= 0.1:
         raise LearningError(f"period_s must be in (0, 0.1] s, got {period_s}")
     lim = limits or MotionLimits()

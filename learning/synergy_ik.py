@@ -39,6 +39,7 @@ import qpsolvers
 from hardware import svh
 from learning.errors import LearningError
 from learning.self_collision import SelfCollision
+from sim_backend.svh_model import FINGERS, P
 
 
 #: Most candidate points ``SynergyIK.anchors`` checks for collision.
@@ -123,8 +124,6 @@ class FingertipTarget:
     ``svh_model.FINGERS``): ``r = p(s) − p*`` (3k,), ``J = J_tip · C · L`` (3k, l)."""
 
     def __init__(self, fingers, p_target_m) -> None:
-        from sim_backend.svh_model import FINGERS, P
-
         self.fingers = tuple(fingers)
         unknown = [f for f in self.fingers if f not in FINGERS]
         if unknown:

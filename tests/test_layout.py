@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("hardware", "sim_backend", "teleop", "recordings", "learning", "exograsp")
 
 #: Imported where used anywhere: heavy optional dependencies, and POSIX-only modules.
-HEAVY = {"zenoh", "mujoco", "open3d", "rerun", "pinocchio", "coacd", "pyarrow", "termios", "tty"}
+HEAVY = {"zenoh", "mujoco", "open3d", "rerun", "pinocchio", "coal", "coacd", "pyarrow", "termios", "tty"}
 #: (file, module) imported inside a function elsewhere, and why.
 ALLOW_LIST = {("sim_backend/__init__.py", "importlib"): "the package's lazy attribute loader"}
 
