@@ -142,7 +142,7 @@ def _record(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with ZenohBus(bus_config_from_args(args)) as bus:
+    with ZenohBus(bus_config_from_args(args, identity="recorder")) as bus:
         recorder = Recorder(bus, path, metadata, urdf=args.urdf, session_id=session_id,
                             config=config, force=args.force)
         print(f"recording to {path} (Ctrl-C to stop)", flush=True)
@@ -283,7 +283,7 @@ def _keys(args: argparse.Namespace) -> int:
     from teleop.bus import ZenohBus, bus_config_from_args
 
     stop = threading.Event()
-    with ZenohBus(bus_config_from_args(args)) as bus:
+    with ZenohBus(bus_config_from_args(args, identity="recorder")) as bus:
         keys = KeyEvents(bus, WallClock(), label=args.label)
         print(f"{KEY_HELP}  q=quit", flush=True)
 

@@ -25,6 +25,7 @@ import logging
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from hardware.config import read_toml_table
 from teleop import topics
@@ -45,7 +46,9 @@ class BusConfig:
     ``udp/...``); ``mode``: ``peer`` (default), ``client`` (through a router only) or
     ``router``; ``multicast_scouting``: discover peers by UDP multicast (off by default: it
     reaches other machines on the LAN); ``rendezvous``: the loopback endpoint used when
-    neither ``connect`` nor ``listen`` is given ("" disables the rendezvous).
+    neither ``connect`` nor ``listen`` is given ("" disables the rendezvous); ``secure``: a
+    Zenoh configuration file of one identity of a secured deployment (``exograsp secure
+    init``), used as it is (``connect``/``listen``, when given, replace its endpoints).
     """
 
     connect: tuple[str, ...] = ()
@@ -53,6 +56,7 @@ class BusConfig:
     mode: str = "peer"
     multicast_scouting: bool = False
     rendezvous: str = "tcp/127.0.0.1:7447"
+    secure: str = ""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -66,10 +70,10 @@ class BusConfig:
     @classmethod
     def from_dict(cls, d: dict) -> BusConfig:
         """From a TOML table such as ``[bus] connect = ["tcp/10.0.0.2:7447"]``."""
-        unknown = set(d) - {"connect", "listen", "mode", "multicast_scouting", "rendezvous"}
+        unknown = set(d) - {"connect", "listen", "mode", "multicast_scouting", "rendezvous", "secure"}
         if unknown:
             raise BusError(f"unknown bus settings {sorted(unknown)}; valid: connect, listen, mode, "
-                           "multicast_scouting, rendezvous")
+                           "multicast_scouting, rendezvous, secure")
         return cls(**{k: tuple(v) if k in ("connect", "listen") else v for k, v in d.items()})
 
     @classmethod
@@ -81,6 +85,15 @@ class BusConfig:
         """The ``zenoh.Config`` of these settings (``connect``/``listen`` override them)."""
         import zenoh
 
+        if self.secure:
+            try:
+                conf = zenoh.Config.from_file(self.secure)
+            except zenoh.ZError as exc:
+                raise BusError(f"cannot load the secured configuration {self.secure}: {exc}") from None
+            for key, endpoints in (("connect", connect or self.connect), ("listen", listen or self.listen)):
+                if endpoints:
+                    conf.insert_json5(f"{key}/endpoints", json.dumps(list(endpoints)))
+            return conf
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
@@ -159,7 +172,7 @@ class ZenohBus(_BusBase):
     def _open(self, c: BusConfig):
         z = self._zenoh
         try:
-            if c.connect or c.listen or not c.rendezvous:
+            if c.connect or c.listen or not c.rendezvous or c.secure:
                 return z.open(c.zenoh_config())
             try:  # rendezvous: be the first on the well-known port, or join who is
                 return z.open(c.zenoh_config(listen=[c.rendezvous]))
@@ -168,8 +181,9 @@ class ZenohBus(_BusBase):
                 log.info("%s is taken: connecting to it", c.rendezvous)
                 return z.open(c.zenoh_config(connect=[c.rendezvous], listen=[f"{host}:0"]))
         except z.ZError as exc:
+            hint = (" (a secured client needs its router, the teleop node, to be running)" if c.secure else "")
             raise BusError(f"cannot open the Zenoh session with {c}: {exc}; check the endpoints "
-                           "(protocol/host:port) and that no other process listens on them") from None
+                           f"(protocol/host:port) and that no other process listens on them{hint}") from None
 
     @property
     def session(self):
@@ -322,7 +336,18 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="listen for peers, e.g. tcp/0.0.0.0:7447 (repeatable); with neither option "
                         "the node meets the others on tcp/127.0.0.1:7447")
+    g.add_argument("--secure", default=None, metavar="DIR",
+                   help="a secured deployment made by 'exograsp secure init DIR': use this command's "
+                        "identity file in DIR (credentials and access control; see docs/deployment.md)")
 
 
-def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
-    return BusConfig(connect=tuple(args.connect or ()), listen=tuple(args.listen or ()))
+def bus_config_from_args(args: argparse.Namespace, identity: str = "monitor") -> BusConfig:
+    """The bus settings of a command's options; with ``--secure DIR``, ``DIR/<identity>.json5``."""
+    secure = getattr(args, "secure", None)
+    path = ""
+    if secure:
+        path = Path(secure) / f"{identity}.json5"
+        if not path.is_file():
+            raise BusError(f"--secure {secure}: no {path.name} there; create the deployment with "
+                           f"'exograsp secure init {secure}'")
+    return BusConfig(connect=tuple(args.connect or ()), listen=tuple(args.listen or ()), secure=str(path))

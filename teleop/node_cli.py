@@ -316,7 +316,7 @@ def _serve(kind: str, make_node, args, on_cycle_factory) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with ZenohBus(bus_config_from_args(args)) as bus:
+        with ZenohBus(bus_config_from_args(args, identity=kind)) as bus:
             node = make_node(bus, clock)
             try:
                 on_cycle = on_cycle_factory(node, bus, clock) if on_cycle_factory else None
