@@ -99,6 +99,7 @@ class ExoNode(DeviceNode):
             "published": self.joints.count,
             "commands_received": self.inbox.received,
             "commands_rejected": self.inbox.rejects.total,
+            "commands_shed": self.inbox.budget.shed,
             "torques_clipped": self.clipped,
             "port_errors": self.port_errors.total,
             "stale_cycles": self.stale_cycles,

@@ -115,6 +115,7 @@ class HandNode(DeviceNode):
             "commands_applied": self.applied,
             "commands_clipped": self.clipped,
             "commands_rejected": self.inbox.rejects.total,
+            "commands_shed": self.inbox.budget.shed,
             "stale_cycles": self.stale_cycles,
         }
 

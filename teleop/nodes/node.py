@@ -16,7 +16,7 @@ from hardware import config as hardware_config
 from hardware.clock import Clock
 from hardware.driver import Driver, DriverState, SimulatedDevice
 
-from teleop import codec
+from teleop import codec, topics
 from teleop.bus import LocalBus, ZenohBus
 from teleop.errors import TeleopConfigError
 from teleop.rate import whole_multiple
@@ -107,8 +107,41 @@ def every_n_cycles(rate_hz: float, publish_hz: float, what: str) -> int:
     return n
 
 
+#: Commands a device node accepts per second at most: 10x the nominal command rate.
+MAX_COMMAND_RATE_HZ = 10.0 * topics.COMMAND_RATE_HZ
+#: Commands accepted back to back before the rate budget applies.
+COMMAND_BURST = 20
+
+
+class CommandBudget:
+    """Token bucket: ``take(now_s)`` is True for at most ``burst`` commands at once and
+    ``rate_hz`` per second on average (tokens ``b <- min(burst, b + rate_hz dt)``, one per
+    command); a command without a token is shed before it is decoded, and counted."""
+
+    def __init__(self, rate_hz: float = MAX_COMMAND_RATE_HZ, burst: int = COMMAND_BURST) -> None:
+        if not (rate_hz > 0 and burst >= 1):
+            raise ValueError(f"command budget: rate_hz must be > 0 and burst >= 1, got {rate_hz} and {burst}")
+        self.rate_hz, self.burst = float(rate_hz), float(burst)
+        self._tokens, self._t_s = float(burst), None
+        self.shed = 0
+
+    def take(self, now_s: float) -> bool:
+        if self._t_s is not None:
+            self._tokens = min(self.burst, self._tokens + self.rate_hz * max(now_s - self._t_s, 0.0))
+        self._t_s = now_s
+        if self._tokens >= 1.0:
+            self._tokens -= 1.0
+            return True
+        self.shed += 1
+        return False
+
+
 class JointCommandInbox:
     """Newest valid command of a JointState topic, validated on arrival.
+
+    A flood is shed before decoding: past ``budget`` (a ``CommandBudget``, 1 kHz and bursts
+    of 20 by default) payloads are dropped and counted in ``budget.shed``, so a flood costs
+    the node's loop almost nothing.
 
     A command is valid when its ``field`` (``'position'`` or ``'effort'``) has one finite
     value per expected name, and its ``names`` are empty (values in ``names`` order) or
@@ -118,8 +151,10 @@ class JointCommandInbox:
     """
 
     def __init__(self, bus: Bus, key: str, names: tuple[str, ...], field: str, clock: Clock,
-                 timeout_s: float, logger: logging.Logger) -> None:
+                 timeout_s: float, logger: logging.Logger, budget: CommandBudget | None = None) -> None:
         self.key, self.names, self.field = key, tuple(names), field
+        self.clock = clock
+        self.budget = budget or CommandBudget()
         self.watchdog = Watchdog(timeout_s, clock)
         self.rejects = codec.RejectCounter(logger)
         self.received = 0
@@ -131,6 +166,8 @@ class JointCommandInbox:
         self._sub = bus.subscribe(key, self._on_payload)
 
     def _on_payload(self, key: str, payload: bytes) -> None:
+        if not self.budget.take(self.clock.now_s()):
+            return
         try:
             js = codec.joint_state_arrays(codec.decode(codec.JOINT_STATE, payload))
             values = self._values(js, self.field)

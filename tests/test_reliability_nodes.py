@@ -1,0 +1,111 @@
+"""Device nodes under command floods: shed (counted) before decoding, the loop keeps its deadline."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+FLOOD = int(os.environ.get('FLOOD', '1'))
+
+from hardware import svh
+from hardware.clock import SimClock
+from teleop import codec, topics
+from teleop.bus import LocalBus
+from teleop.nodes import HandNode
+from teleop.nodes.node import COMMAND_BURST, MAX_COMMAND_RATE_HZ, CommandBudget
+from tests.test_nodes import HandTestDouble, send
+
+
+def test_command_budget_is_a_token_bucket():
+    b = CommandBudget(rate_hz=100.0, burst=5)
+    assert [b.take(0.0) for _ in range(8)] == [True] * 5 + [False] * 3
+    assert b.shed == 3
+    assert b.take(0.01) and not b.take(0.01)  # one token per 1/rate
+    assert sum(b.take(0.02 + k * 0.001) for k in range(1000)) == pytest.approx(100, abs=2)  # 1 s at 1 kHz
+    with pytest.raises(ValueError, match="rate_hz must be > 0"):
+        CommandBudget(rate_hz=0.0)
+
+
+def test_hand_node_sheds_a_flood_and_counts_it():
+    clock, bus = SimClock(), LocalBus()
+    drv = HandTestDouble(clock)
+    node = HandNode(drv, bus, clock)
+    for k in range(1000):  # 1000 commands at one instant: only the burst gets in
+        send(bus, topics.HAND_COMMANDS, [], position=np.full(9, 0.001 * k))
+    c = node.counters()
+    assert c["commands_received"] == COMMAND_BURST and c["commands_shed"] == 1000 - COMMAND_BURST
+    node.step()
+    np.testing.assert_allclose(drv.target, 0.001 * (COMMAND_BURST - 1))  # the newest accepted one
+    # at the nominal rate (100 Hz) nothing is shed
+    for k in range(100):
+        clock.advance_s(0.01)
+        send(bus, topics.HAND_COMMANDS, [], position=np.full(9, 0.2))
+    assert node.counters()["commands_shed"] == 1000 - COMMAND_BURST
+    assert MAX_COMMAND_RATE_HZ == 10 * topics.COMMAND_RATE_HZ
+
+
+def _free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _hand_node_under(flood_hz: float, duration_s: float = 2.5) -> tuple[dict, int]:
+    """Run a sim hand node process while a raw Zenoh client publishes valid hand commands at
+    ``flood_hz`` (bursts of 100); return the node's final summary and the commands sent."""
+    import zenoh
+
+    endpoint = _free_endpoint()
+    proc = subprocess.Popen([sys.executable, "-m", "exograsp", "node", "hand", "--driver", "sim",
+                             "--listen", endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    sent = 0
+    try:
+        assert '"ready"' in proc.stdout.readline()
+        conf = zenoh.Config()
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        payload = codec.encode(codec.JOINT_STATE, codec.joint_state(svh.CHANNEL_FULL_NAMES, position=[0.3] * 9))
+        with zenoh.open(conf) as session:
+            pub = session.declare_publisher(topics.HAND_COMMANDS)
+            time.sleep(0.5)
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < duration_s:
+                if flood_hz:
+                    for _ in range(100):
+                        pub.put(payload)
+                    sent += 100
+                    time.sleep(max(0.0, t0 + sent / flood_hz - time.monotonic()))
+                else:
+                    time.sleep(0.01)
+            time.sleep(0.3)
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return json.loads(out.strip().splitlines()[-1]), sent
+
+
+@pytest.mark.slow
+def test_a_20_khz_command_flood_is_shed_and_costs_the_hand_loop_no_deadline():
+    """The flood's effect is measured against the same node without it: on this shared 2-core
+    machine the quiet loop itself overruns several % (benchmarks/command_flood.py gives the
+    absolute figures)."""
+    quiet, _ = _hand_node_under(0.0)
+    flood, sent = _hand_node_under(20_000.0)
+    c = flood["counters"]
+    assert sent > 2.0 * 10_000, sent
+    assert c["commands_shed"] > 0.8 * sent, (c, sent)
+    assert 0.95 * sent <= c["commands_received"] + c["commands_shed"] <= sent  # counted once (Zenoh may drop a few)
+    assert c["commands_received"] <= MAX_COMMAND_RATE_HZ * 3.5 + COMMAND_BURST
+    frac = {name: s["rate"]["overruns"] / s["rate"]["cycles"] for name, s in (("quiet", quiet), ("flood", flood))}
+    assert frac["flood"] <= frac["quiet"] + 0.02, frac
