@@ -10,6 +10,8 @@ schema metadata too.
 from __future__ import annotations
 
 import json
+import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -17,8 +19,11 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from recordings.errors import RecordingError
+from recordings.labels import canonical_label, check_outcome, check_seconds, label_key
 from recordings.mcap_writer import ensure_new_output
-from recordings.reader import Recording
+from recordings.reader import Recording, is_sidecar
+
+log = logging.getLogger(__name__)
 
 PARQUET_NAME = "demonstrations.parquet"
 CARD_NAME = "DATASET.md"
@@ -56,6 +61,13 @@ class ExportFilter:
     outcome: str | None = None
     max_age_s: float = 0.1
 
+    def __post_init__(self) -> None:
+        if self.label is not None:
+            object.__setattr__(self, "label", canonical_label(self.label, "--label"))
+        if self.outcome is not None:
+            check_outcome(self.outcome, "--outcome")
+        check_seconds(self.max_age_s, "--max-age", nonnegative=True)
+
 
 def rows_of(rec: Recording, flt: ExportFilter = ExportFilter()) -> tuple[list[dict], dict[str, list[str]]]:
     """The rows of one recording and the joint names of each list column."""
@@ -71,7 +83,7 @@ def rows_of(rec: Recording, flt: ExportFilter = ExportFilter()) -> tuple[list[di
     names: dict[str, list[str]] = {}
     rows = []
     for ep in rec.episodes():
-        if ep.discarded or (flt.label and ep.label != flt.label) or (flt.outcome and ep.outcome != flt.outcome):
+        if ep.discarded or (flt.label and label_key(ep.label) != flt.label) or (flt.outcome and ep.outcome != flt.outcome):
             continue
         for k, t_ns in enumerate(ep.stable_ns):
             hand = rec.latest(topics.HAND_JOINT_STATES, t_ns, window_ns)
@@ -154,10 +166,16 @@ def export(
     *,
     force: bool = False,
     progress: bool = True,
+    strict: bool = False,
+    skipped: list[str] | None = None,
 ) -> Path:
     """Write ``out_dir/demonstrations.parquet`` and ``out_dir/DATASET.md``; returns the Parquet path.
 
-    ``sessions``: recording files, or folders searched for ``*.mcap`` recordings.
+    ``sessions``: recording files, or folders searched for ``*.mcap`` recordings (edit
+    sidecars ``*.edits.mcap`` are never taken for recordings). A recording that cannot be
+    exported is reported (logged, and its one-line error appended to ``skipped``) and left
+    out; ``strict``: raise on the first one instead. Nothing is written unless at least one
+    recording exports; both files are written to temporaries and renamed.
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -167,22 +185,53 @@ def export(
     if not files:
         raise RecordingError(f"no .mcap recordings in {', '.join(map(str, sessions))}")
     out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RecordingError(f"--out {out_dir}: exists and is not a folder; give a folder for the export")
     parquet, card = out_dir / PARQUET_NAME, out_dir / CARD_NAME
-    ensure_new_output(parquet, force)
-    ensure_new_output(card, force)
+    try:
+        ensure_new_output(parquet, force)
+        ensure_new_output(card, force)
+    except RecordingError:
+        raise
+    except OSError as exc:
+        raise RecordingError(f"--out {out_dir}: cannot create the folder: {exc.strerror or exc}") from None
+    if not os.access(out_dir, os.W_OK):
+        raise RecordingError(f"--out {out_dir}: the folder is not writable")
+    skipped = [] if skipped is None else skipped
     rows, names, per_file = [], {}, []
-    for path in tqdm(files, desc="export", unit="session", disable=not progress):
-        with Recording(path) as rec:
-            r, n = rows_of(rec, flt)
+    for path in tqdm(files, desc="export", unit="session", disable=None if progress else True):
+        try:
+            with Recording(path) as rec:
+                r, n = rows_of(rec, flt)
+            for key, v in n.items():
+                if names.get(key, v) != v:
+                    raise RecordingError(f"{path}: {key} joint names differ from the other sessions'; "
+                                         "export them apart")
+        except RecordingError as exc:
+            if strict:
+                raise
+            log.warning("skipping %s: %s", path, exc)
+            skipped.append(str(exc))
+            continue
         for key, v in n.items():
-            if names.setdefault(key, v) != v:
-                raise RecordingError(f"{path}: {key} joint names differ from the other sessions'; export them apart")
+            names.setdefault(key, v)
         rows += r
         per_file.append((path.name, len(r)))
+    if not per_file:
+        raise RecordingError(skipped[0] if len(skipped) == 1 else
+                             f"none of the {len(files)} recordings exports; first error: {skipped[0]}")
     schema = _schema(names)
     table = pa.Table.from_pylist(rows, schema=schema)
-    pq.write_table(table, parquet)
-    card.write_text(dataset_card(table, names, per_file, flt))
+    tmp_parquet, tmp_card = parquet.with_name(parquet.name + ".tmp"), card.with_name(card.name + ".tmp")
+    try:
+        pq.write_table(table, tmp_parquet)
+        tmp_card.write_text(dataset_card(table, names, per_file, flt, skipped))
+        os.replace(tmp_parquet, parquet)
+        os.replace(tmp_card, card)
+    except OSError as exc:
+        for tmp in (tmp_parquet, tmp_card):
+            tmp.unlink(missing_ok=True)
+        raise RecordingError(f"--out {out_dir}: cannot write the export: {exc.strerror or exc}") from None
     return parquet
 
 
@@ -190,12 +239,15 @@ def iter_recording_files(paths: Iterable[str | Path]) -> Iterable[Path]:
     """Recording files among ``paths`` (folders: their ``*.mcap`` except edit sidecars), sorted."""
     for p in map(Path, paths):
         if p.is_dir():
-            yield from sorted(f for f in p.glob("*.mcap") if not f.name.endswith(".edits.mcap"))
+            yield from sorted(f for f in p.glob("*.mcap") if not is_sidecar(f))
+        elif is_sidecar(p):  # a shell glob (sessions/*.mcap) also picks up the sidecars
+            log.info("%s: an edits sidecar, not a recording: skipped", p)
         else:
             yield p
 
 
-def dataset_card(table, names: dict[str, list[str]], per_file: list[tuple[str, int]], flt: ExportFilter) -> str:
+def dataset_card(table, names: dict[str, list[str]], per_file: list[tuple[str, int]], flt: ExportFilter,
+                 skipped: Sequence[str] = ()) -> str:
     """The ``DATASET.md`` beside the Parquet file: contents, filters, schema, joint names."""
     labels = table.column("label").to_pylist() if table.num_rows else []
     counts = {lab: labels.count(lab) for lab in sorted(set(labels))}
@@ -213,6 +265,7 @@ def dataset_card(table, names: dict[str, list[str]], per_file: list[tuple[str, i
         "## Sessions",
         "",
         *[f"- `{name}`: {n} rows" for name, n in per_file],
+        *([""] + [f"Skipped (could not be exported): {e}" for e in skipped] if skipped else []),
         "",
         "## Columns",
         "",

@@ -10,6 +10,7 @@ said otherwise; ``t_s`` values are seconds on the same clock.
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -20,6 +21,14 @@ from recordings.errors import RecordingError
 from recordings.mcap_writer import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, SESSION_METADATA
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+SIDECAR_SUFFIX = ".edits.mcap"
+
+log = logging.getLogger(__name__)
+
+
+def is_sidecar(path: str | Path) -> bool:
+    """``<stem>.edits.mcap``: the edits of a recording, never a recording itself."""
+    return Path(path).name.endswith(SIDECAR_SUFFIX)
 
 
 @dataclass(frozen=True)
@@ -71,6 +80,9 @@ class Recording:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        if is_sidecar(self.path):
+            rec = self.path.with_name(self.path.name[: -len(SIDECAR_SUFFIX)] + ".mcap")
+            raise RecordingError(f"{self.path}: the edits sidecar of {rec.name}, not a recording; give {rec}")
         check_magic(self.path)
         self._file = open(self.path, "rb")
         try:
@@ -84,7 +96,7 @@ class Recording:
         from mcap.reader import make_reader
 
         try:
-            self._reader = make_reader(self._file)
+            self._reader = make_reader(self._file, validate_crcs=True)
             self.header = self._reader.get_header()
             self.summary = self._reader.get_summary()
         except Exception as exc:  # mcap raises InvalidMagic, EndOfFile, struct.error, ...
@@ -103,13 +115,15 @@ class Recording:
                 "(an exograsp recording of ROS 2 CDR messages)"
             )
         self.channels = {}
+        #: topic -> "encoding / schema encoding" of channels that are not ROS 2 CDR (skipped)
+        self.foreign_channels: dict[str, str] = {}
         for ch in self.summary.channels.values():
             schema = self.summary.schemas.get(ch.schema_id)
             if ch.message_encoding != MESSAGE_ENCODING or schema is None or schema.encoding != SCHEMA_ENCODING:
-                raise RecordingError(
-                    f"{self.path}: foreign channel {ch.topic!r}: encoding {ch.message_encoding!r} / schema "
-                    f"{getattr(schema, 'encoding', None)!r}, expected {MESSAGE_ENCODING!r} / {SCHEMA_ENCODING!r}"
-                )
+                self.foreign_channels[ch.topic] = f"{ch.message_encoding} / {getattr(schema, 'encoding', None)}"
+                log.warning("%s: channel %r is %s, not %s / %s: skipped", self.path, ch.topic,
+                            self.foreign_channels[ch.topic], MESSAGE_ENCODING, SCHEMA_ENCODING)
+                continue
             self.channels[ch.topic] = schema.name
         self._metadata = None
         if SESSION_METADATA not in self.metadata():
@@ -127,7 +141,8 @@ class Recording:
     def message_counts(self) -> dict[str, int]:
         stats = self.summary.statistics
         by_id = stats.channel_message_counts if stats else {}
-        return {ch.topic: int(by_id.get(cid, 0)) for cid, ch in sorted(self.summary.channels.items())}
+        return {ch.topic: int(by_id.get(cid, 0)) for cid, ch in sorted(self.summary.channels.items())
+                if ch.topic in self.channels}
 
     @property
     def start_ns(self) -> int:
@@ -169,7 +184,10 @@ class Recording:
     def raw_messages(self, topics: Sequence[str] | None = None) -> Iterator[RawMessage]:
         """Messages in log-time order, bytes as recorded."""
         try:
-            for schema, channel, message in self._reader.iter_messages(topics=list(topics) if topics else None):
+            wanted = list(topics) if topics else list(self.channels)  # foreign channels are skipped
+            if not wanted:
+                return
+            for schema, channel, message in self._reader.iter_messages(topics=wanted):
                 yield RawMessage(channel.topic, schema.name, message.log_time, message.publish_time, message.data)
         except RecordingError:
             raise
@@ -191,13 +209,24 @@ class Recording:
         counts = self.message_counts
         total = sum(counts.values()) if not topics else sum(counts.get(t, 0) for t in topics)
         for raw in tqdm(self.raw_messages(topics), total=total, desc=progress, unit="msg",
-                        disable=progress is None, leave=False):
+                        disable=None if progress else True, leave=False):
             try:
                 yield raw, codec.decode(raw.msg_type, raw.data)
             except Exception as exc:
                 raise RecordingError(
                     f"{self.path}: message on {raw.topic} at {raw.log_time_ns} ns does not decode: {exc}"
                 ) from exc
+
+    def verify(self) -> int:
+        """Read every chunk, checking its CRC (and that it decompresses); the number of
+        messages read. ``RecordingError`` naming the damage otherwise."""
+        try:
+            return sum(1 for _ in self._reader.iter_messages())
+        except Exception as exc:
+            raise RecordingError(
+                f"{self.path}: damaged data ({type(exc).__name__}: {exc}); "
+                f"recover the intact chunks with: exograsp recordings repair {self.path}"
+            ) from exc
 
     def latest(self, topic: str, t_ns: int, window_ns: int = 1_000_000_000):
         """``(log_time_ns, decoded message)`` of the newest message on ``topic`` received in

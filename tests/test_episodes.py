@@ -92,14 +92,14 @@ def test_recorded_session_yields_episodes_and_edits_never_touch_the_recording(tm
         assert [len(e.stable_ns) for e in eps] == [1, 0, 1]
         start_ns = rec.start_ns
         assert eps[0].stable_ns[0] - start_ns == 1_000_000_000  # tick 200 is at 1.000 s
-    assert main(["recordings", "label", str(path), "2", "lateral_pinch"]) == 0
+    assert main(["recordings", "label", str(path), "2", "lateral"]) == 0
     assert main(["recordings", "trim", str(path), "0", "--start", "0.8", "--stop", "1.4"]) == 0
     assert main(["recordings", "trim", str(path), "2", "--stop", "3.2"]) == 0
     assert hashlib.sha256(path.read_bytes()).hexdigest() == digest
     assert [e["op"] for e in read_edits(path)] == ["label", "trim", "trim"]
     with Recording(path) as rec:
         eps = rec.episodes()
-    assert eps[2].label == "lateral_pinch" and eps[2].edited == ("label", "trim")
+    assert eps[2].label == "feix_16_lateral" and eps[2].edited == ("label", "trim")
     assert eps[2].stop_ns - start_ns == 3_200_000_000 and len(eps[2].stable_ns) == 1
     assert (eps[0].start_ns - start_ns, eps[0].stop_ns - start_ns) == (800_000_000, 1_400_000_000)
     assert eps[0].stable_ns == (start_ns + 1_000_000_000,)
@@ -109,7 +109,7 @@ def test_recorded_session_yields_episodes_and_edits_never_touch_the_recording(tm
     capsys.readouterr()
     assert main(["recordings", "info", str(path)]) == 0
     out = capsys.readouterr().out
-    assert "label=lateral_pinch" in out and "DISCARDED(redo)" in out and "edited:label,trim" in out
+    assert "label=feix_16_lateral" in out and "DISCARDED(redo)" in out and "edited:label,trim" in out
     sidecar_path(path).unlink()  # removing the sidecar restores the recorded episodes
     with Recording(path) as rec:
         assert rec.episodes()[2].label == "large_diameter"
@@ -123,13 +123,13 @@ def test_bad_edits_are_clear_errors(tmp_path, capsys):
 
         with pytest.raises(RecordingError, match="no episode 5; the session has 1"):
             label_episode(rec, 5, "tripod")
-        with pytest.raises(RecordingError, match="must not be empty"):
+        with pytest.raises(RecordingError, match="must be a non-empty text"):
             label_episode(rec, 0, "  ")
         with pytest.raises(RecordingError, match="must be after"):
             trim_episode(rec, 0, 2.0, 1.0)
         with pytest.raises(RecordingError, match="--start and/or --stop"):
             trim_episode(rec, 0)
-    assert main(["recordings", "label", str(path), "3", "x"]) == 1
+    assert main(["recordings", "label", str(path), "3", "tripod"]) == 1
     assert "no episode 3" in capsys.readouterr().err
     assert not sidecar_path(path).exists()
     sidecar_path(path).write_bytes(b"garbage")

@@ -72,10 +72,10 @@ def test_filters_and_label_edits_apply(sessions, tmp_path):
     assert set(pq.read_table(out).column("source_file").to_pylist()) == {"b.mcap"}
     copy = tmp_path / "c.mcap"
     copy.write_bytes((sessions / "a.mcap").read_bytes())
-    assert main(["recordings", "label", str(copy), "2", "lateral_pinch"]) == 0
-    assert main(["export", str(copy), "--out", str(tmp_path / "u"), "--label", "lateral_pinch"]) == 0
+    assert main(["recordings", "label", str(copy), "2", "lateral"]) == 0
+    assert main(["export", str(copy), "--out", str(tmp_path / "u"), "--label", "lateral"]) == 0
     rows = pq.read_table(tmp_path / "u" / "demonstrations.parquet").to_pylist()
-    assert [(r["episode"], r["label"]) for r in rows] == [(2, "lateral_pinch")]
+    assert [(r["episode"], r["label"]) for r in rows] == [(2, "feix_16_lateral")]
 
 
 def test_export_refuses_to_overwrite_and_reports_bad_inputs(sessions, tmp_path, capsys):
@@ -89,8 +89,8 @@ def test_export_refuses_to_overwrite_and_reports_bad_inputs(sessions, tmp_path, 
     foreign.write_text("not mcap")
     assert main(["export", str(foreign), "--out", str(tmp_path / "q")]) == 1
     assert "not an MCAP file" in capsys.readouterr().err
-    with pytest.raises(RecordingError, match="no hand state within"):
-        export([sessions / "a.mcap"], tmp_path / "r", ExportFilter(max_age_s=-1.0), progress=False)
+    with pytest.raises(RecordingError, match="--max-age must be >= 0 s"):
+        ExportFilter(max_age_s=-1.0)
 
 
 def test_export_of_a_simulated_hand_session_matches_the_physics(tmp_path):
