@@ -74,6 +74,8 @@ def register(subparsers) -> None:
     p.add_argument("--max-age", type=float, default=0.1, metavar="S",
                    help="refuse marks whose newest hand state is older than S seconds (default 0.1)")
     p.add_argument("--force", action="store_true", help="overwrite an existing export in DIR")
+    p.add_argument("--strict", action="store_true",
+                   help="abort on the first recording that cannot be exported (default: report it and skip it)")
     p.set_defaults(func=_handler(_export))
 
     rec = subparsers.add_parser("recordings", help="list, inspect, label, trim and repair recordings")
@@ -95,6 +97,19 @@ def register(subparsers) -> None:
     p.add_argument("--start", type=float, default=None, metavar="S", help="new start, s from the recording start")
     p.add_argument("--stop", type=float, default=None, metavar="S", help="new stop, s from the recording start")
     p.set_defaults(func=_handler(_trim))
+    p = sub.add_parser("outcome", help="set the outcome of an episode (kept in a sidecar)")
+    p.add_argument("file", type=Path, metavar="FILE.mcap")
+    p.add_argument("episode", type=int, metavar="EPISODE")
+    p.add_argument("outcome", metavar="OUTCOME", help="success, failure, no_grasp, not_settled, ...")
+    p.set_defaults(func=_handler(_outcome))
+    p = sub.add_parser("discard", help="discard an episode (or keep it again with --keep; kept in a sidecar)")
+    p.add_argument("file", type=Path, metavar="FILE.mcap")
+    p.add_argument("episode", type=int, metavar="EPISODE")
+    p.add_argument("--keep", action="store_true", help="undiscard: keep the episode")
+    p.set_defaults(func=_handler(_discard))
+    p = sub.add_parser("undo", help="undo the newest edit of a recording (one at a time)")
+    p.add_argument("file", type=Path, metavar="FILE.mcap")
+    p.set_defaults(func=_handler(_undo))
     from recordings.keys import KEY_HELP
 
     p = sub.add_parser("keys", help="operator keys in this terminal → session events on the bus",
@@ -130,10 +145,17 @@ def _record(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from recordings.errors import RecordingError
     from recordings.recorder import Recorder, RecorderConfig, new_session_id
     from teleop.bus import ZenohBus, bus_config_from_args
 
-    session_id = args.session_id or new_session_id()
+    from recordings.labels import check_seconds, check_session_id
+
+    session_id = check_session_id(args.session_id) if args.session_id else new_session_id()
+    check_seconds(args.duration, "--duration", positive=True)
+    check_seconds(args.flush_period, "--flush-period", positive=True)
+    if args.out.exists() and not args.out.is_dir():
+        raise RecordingError(f"--out {args.out}: exists and is not a folder; give the folder for the recording")
     path = args.out / f"{session_id}.mcap"
     metadata = _load_metadata(args.metadata)
     config = RecorderConfig.from_toml(args.config) if args.config else RecorderConfig()
@@ -147,7 +169,7 @@ def _record(args: argparse.Namespace) -> int:
                             config=config, force=args.force)
         print(f"recording to {path} (Ctrl-C to stop)", flush=True)
         t0 = time.monotonic()
-        with tqdm(total=args.duration, unit="s", desc="record", disable=args.duration is None) as bar:
+        with tqdm(total=args.duration, unit="s", desc="record", disable=True if args.duration is None else None) as bar:
             while not stop.wait(0.5):
                 elapsed = time.monotonic() - t0
                 bar.n = round(min(elapsed, args.duration or elapsed), 1)
@@ -189,9 +211,19 @@ def _export(args: argparse.Namespace) -> int:
 
     from recordings.export import ExportFilter, export
 
-    path = export(args.sessions, args.out, ExportFilter(args.label, args.outcome, args.max_age), force=args.force)
+    skipped: list[str] = []
+    path = export(args.sessions, args.out, ExportFilter(args.label, args.outcome, args.max_age), force=args.force,
+                  strict=args.strict, skipped=skipped)
+    for error in skipped:
+        print(f"warning: skipped: {error}", file=sys.stderr)
     print(f"wrote {pq.read_metadata(path).num_rows} stable grasps to {path} (card: {path.parent / 'DATASET.md'})")
     return 0
+
+
+def _shown(text: str, max_len: int = 60) -> str:
+    """``text`` safe for one terminal line: escapes instead of control characters, bounded."""
+    safe = text if text.isprintable() else text.encode("unicode_escape").decode("ascii")
+    return safe if len(safe) <= max_len else safe[: max_len - 1] + "…"
 
 
 def _fmt_episode(ep, start_ns: int) -> str:
@@ -199,7 +231,7 @@ def _fmt_episode(ep, start_ns: int) -> str:
     flags = (" DISCARDED(" + ep.discard_reason + ")" if ep.discarded else "") + (
         " edited:" + ",".join(ep.edited) if ep.edited else "")
     return (f"  episode {ep.index:3d}  {(ep.start_ns - start_ns) * 1e-9:8.3f} – {stop} s  "
-            f"{ep.outcome:<11} label={ep.label or '-':<20} stable marks={len(ep.stable_ns)}{flags}")
+            f"{_shown(ep.outcome):<11} label={_shown(ep.label) or '-':<20} stable marks={len(ep.stable_ns)}{flags}")
 
 
 def _ls(args: argparse.Namespace) -> int:
@@ -246,7 +278,10 @@ def _info(args: argparse.Namespace) -> int:
         print("metadata:")
         for name, values in rec.metadata().items():
             if name != RECORDER_STATS_METADATA:
-                print(f"  [{name}] " + ", ".join(f"{k}={v}" for k, v in values.items()))
+                print(f"  [{_shown(name)}] " + ", ".join(f"{_shown(k)}={_shown(v)}" for k, v in values.items()))
+        for topic, what in rec.foreign_channels.items():
+            print(f"  {_shown(topic):<34} skipped: {what} is not ROS 2 CDR")
+        print(f"data: {rec.verify()} messages, every chunk's CRC checked")
         print("attachments: " + (", ".join(f"{k} ({len(v)} B)" for k, v in rec.attachments().items()) or "none"))
         eps = rec.episodes()
         print(f"episodes: {len(eps)}")
@@ -275,6 +310,37 @@ def _trim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _outcome(args: argparse.Namespace) -> int:
+    from recordings.episodes import set_outcome
+    from recordings.reader import Recording
+
+    with Recording(args.file) as rec:
+        edit = set_outcome(rec, args.episode, args.outcome)
+    print(f"episode {args.episode}: outcome {edit['outcome']}")
+    return 0
+
+
+def _discard(args: argparse.Namespace) -> int:
+    from recordings.episodes import set_discarded
+    from recordings.reader import Recording
+
+    with Recording(args.file) as rec:
+        set_discarded(rec, args.episode, not args.keep)
+    print(f"episode {args.episode}: {'kept' if args.keep else 'discarded'}")
+    return 0
+
+
+def _undo(args: argparse.Namespace) -> int:
+    from recordings.episodes import undo_edit
+    from recordings.reader import Recording
+
+    with Recording(args.file) as rec:
+        edit = undo_edit(rec)
+    values = {k: v for k, v in edit.items() if k not in ("seq", "episode", "op", "session_id", "utc")}
+    print(f"undone: {edit['op']} of episode {edit['episode']} {values}")
+    return 0
+
+
 def _keys(args: argparse.Namespace) -> int:
     import threading
 
@@ -282,9 +348,12 @@ def _keys(args: argparse.Namespace) -> int:
     from recordings.keys import KEY_HELP, KeyEvents, read_keys
     from teleop.bus import ZenohBus, bus_config_from_args
 
+    from recordings.labels import canonical_label
+
+    label = canonical_label(args.label, "--label") if args.label else ""
     stop = threading.Event()
     with ZenohBus(bus_config_from_args(args, identity="recorder")) as bus:
-        keys = KeyEvents(bus, WallClock(), label=args.label)
+        keys = KeyEvents(bus, WallClock(), label=label)
         print(f"{KEY_HELP}  q=quit", flush=True)
 
         def handle(char: str) -> None:

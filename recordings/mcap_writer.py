@@ -31,9 +31,16 @@ COMPRESSIONS = ("zstd", "lz4", "none")
 def ensure_new_output(path: Path, force: bool) -> Path:
     """Refuse to overwrite ``path`` unless ``force``; create its parent folder."""
     path = Path(path)
+    if path.is_dir():
+        raise RecordingError(f"{path}: is a folder; give a file name")
     if path.exists() and not force:
         raise OutputExistsError(f"{path}: output exists; choose another name or pass --force to overwrite it")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RecordingError(f"{path.parent}: cannot create the output folder: {exc.strerror or exc}") from None
+    if not os.access(path.parent, os.W_OK):
+        raise RecordingError(f"{path.parent}: the output folder is not writable")
     return path
 
 
@@ -67,7 +74,10 @@ class SessionWriter:
             raise RecordingError(f"unknown compression {compression!r}; valid: {', '.join(COMPRESSIONS)}")
         self.path = ensure_new_output(Path(path), force)
         kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
-        self._file = open(self.path, "wb")
+        try:
+            self._file = open(self.path, "wb")
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot write: {exc.strerror or exc}") from None
         self._writer = Writer(self._file, chunk_size=chunk_size_bytes, compression=kind)
         self._writer.start(profile=PROFILE, library=library)
         self._schemas: dict[str, int] = {}

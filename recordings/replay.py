@@ -22,6 +22,8 @@ Entities:
 from __future__ import annotations
 
 import logging
+import os
+import sys
 import tempfile
 from pathlib import Path
 from urllib.parse import quote
@@ -239,6 +241,15 @@ def _log_episodes(rr, stream, rec: Recording) -> int:
     return len(episodes)
 
 
+def check_display(environ=None) -> None:
+    """``RecordingError`` when a spawned viewer could not open a window: on Linux without
+    ``DISPLAY`` or ``WAYLAND_DISPLAY`` it would wait forever for a viewer that never starts."""
+    env = os.environ if environ is None else environ
+    if sys.platform.startswith("linux") and not (env.get("DISPLAY") or env.get("WAYLAND_DISPLAY")):
+        raise RecordingError("no display (neither DISPLAY nor WAYLAND_DISPLAY is set) to open the Rerun viewer: "
+                             "use --save OUT.rrd to write a file, or --serve to view it in a browser")
+
+
 def replay(path: str | Path, save: str | Path | None = None, serve: bool = False, *, force: bool = False,
            progress: bool = False) -> dict:
     """Replay ``path``: into ``save`` (.rrd), else served to a browser (``serve``: the
@@ -246,6 +257,10 @@ def replay(path: str | Path, save: str | Path | None = None, serve: bool = False
     viewer. Returns the summary of ``log_recording``."""
     import rerun as rr
 
+    if save is None and not serve:
+        check_display()
+    if save is not None:
+        ensure_new_output(Path(save), force)  # before the recording is read: a clear error, nothing written
     with Recording(path) as rec:
         stream = rr.RecordingStream("exograsp_replay", recording_id=rec.session_id)
         if save is not None:
