@@ -23,7 +23,7 @@ import numpy as np
 from learning.cpd import as_points
 from learning.errors import PointCloudError
 from learning.object_generation import ObjectGenerator, Part, deform_object, max_extent, min_extent
-from learning.point_clouds import ModelCloudConfig, model_point_cloud, read_point_cloud
+from learning.point_clouds import ModelCloudConfig, check_extent, model_point_cloud, read_point_cloud
 from sim_backend.errors import SimError
 from sim_backend.objects import SimObject, load_mesh_object, make_glass, make_sphere
 
@@ -126,8 +126,8 @@ def _instance(base: SimObject, category: str, generator: ObjectGenerator, activa
 
 
 # ===================================================================== users' folders
-def load_category_folder(path, cloud_config: ModelCloudConfig | None = None, scale: float = 1.0
-                         ) -> tuple[list[str], list[np.ndarray]]:
+def load_category_folder(path, cloud_config: ModelCloudConfig | None = None, scale: float = 1.0,
+                         max_points: int | None = None) -> tuple[list[str], list[np.ndarray]]:
     """(file stems, clouds (N_i, 3)) of every model file in a folder, sorted by name.
 
     Point clouds (.pcd/.xyz/.pts, .ply without faces) are read as they are; meshes
@@ -143,12 +143,13 @@ def load_category_folder(path, cloud_config: ModelCloudConfig | None = None, sca
         raise PointCloudError(f"category folder {folder} holds no model files; expected {', '.join(FOLDER_SUFFIXES)}")
     names, clouds = [], []
     for file in files:
-        clouds.append(load_model_file(file, cloud_config, scale))
+        clouds.append(load_model_file(file, cloud_config, scale, max_points))
         names.append(file.stem)
     return names, clouds
 
 
-def load_model_file(path, cloud_config: ModelCloudConfig | None = None, scale: float = 1.0) -> np.ndarray:
+def load_model_file(path, cloud_config: ModelCloudConfig | None = None, scale: float = 1.0,
+                    max_points: int | None = None) -> np.ndarray:
     """The model cloud (N, 3) of one point-cloud or mesh file (see :func:`load_category_folder`)."""
     path = Path(path)
     suffix = path.suffix.lower()
@@ -159,10 +160,11 @@ def load_model_file(path, cloud_config: ModelCloudConfig | None = None, scale: f
             raise PointCloudError(str(exc)) from exc
         points = model_point_cloud(obj, cloud_config)
     elif suffix in CLOUD_SUFFIXES or suffix == ".ply":
-        points = read_point_cloud(path) * scale
+        points = read_point_cloud(path, max_points) * scale
     else:
         raise PointCloudError(f"{path}: suffix {suffix!r} unsupported; expected one of {', '.join(FOLDER_SUFFIXES)}")
     check_cloud(points, str(path))
+    check_extent(points, str(path))
     return points
 
 

@@ -34,6 +34,21 @@ def _run(handler):
     return func
 
 
+MAX_POINTS = 200_000  # learning.point_clouds.MAX_POINTS (not imported: --help stays fast)
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("shapespace", help="category shape spaces: build, infer a shape from one view, show",
                               description="Build, inspect and use category shape spaces (paper Sec. V).")
@@ -51,6 +66,8 @@ def register(subparsers) -> None:
     b.add_argument("--scale", type=float, default=1.0, help="with --from: factor from the files' unit to m (1.0)")
     b.add_argument("--n", type=int, help="with --category: training instances (default: the paper's 9 / 16)")
     b.add_argument("--out", required=True, metavar="FILE", help="output .npz")
+    b.add_argument("--max-points", type=_positive_int, default=MAX_POINTS, metavar="N",
+                   help=f"with --from: keep at most N points of each point-cloud file (default {MAX_POINTS})")
     b.add_argument("--latent-dim", type=int, default=None, help="latent dimensions (default: config, 2)")
     b.add_argument("--config", metavar="TOML", help="ShapeSpaceConfig fields as TOML")
     b.set_defaults(func=_run(_build))
@@ -67,6 +84,8 @@ def register(subparsers) -> None:
                    help="pose model (default: config, yaw)")
     i.add_argument("--config", metavar="TOML", help="InferenceConfig fields as TOML")
     i.add_argument("--json", action="store_true", help="print the result as JSON")
+    i.add_argument("--max-points", type=_positive_int, default=MAX_POINTS, metavar="N",
+                   help=f"keep at most N points of the view (a random subset; default {MAX_POINTS})")
     i.set_defaults(func=_run(_infer))
 
     s = sub.add_parser("show", help="summarise a shape space; optionally draw its latent components",
@@ -96,7 +115,7 @@ def _build(args) -> int:
     else:
         from learning.categories import load_category_folder
 
-        names, clouds = load_category_folder(args.folder, scale=args.scale)
+        names, clouds = load_category_folder(args.folder, scale=args.scale, max_points=args.max_points)
         stem = args.canonical or names[0]
         if stem not in names:
             raise LearningError(f"--canonical {stem!r} is not in {args.folder}; files: {', '.join(names)}")
@@ -110,20 +129,13 @@ def _build(args) -> int:
     return 0
 
 
-def _read_cloud(path) -> np.ndarray:
+def _read_cloud(path, max_points: int) -> np.ndarray:
     from learning.categories import check_cloud
-    from learning.errors import PointCloudError
-    from learning.point_clouds import read_point_cloud
+    from learning.point_clouds import check_extent, read_point_cloud
 
-    path = Path(path)
-    if path.suffix.lower() == ".npy":
-        try:
-            points = np.load(path, allow_pickle=False).astype(np.float64)
-        except (OSError, ValueError) as exc:
-            raise PointCloudError(f"{path}: cannot read it as a .npy array: {exc}") from exc
-    else:
-        points = read_point_cloud(path)
+    points = read_point_cloud(path, max_points)
     check_cloud(points, str(path))
+    check_extent(points, str(path))
     return points
 
 
@@ -135,7 +147,7 @@ def _infer(args) -> int:
     from learning.shape_space import ShapeSpace
 
     space = ShapeSpace.load(args.space)
-    view = _read_cloud(args.cloud)
+    view = _read_cloud(args.cloud, args.max_points)
     config = InferenceConfig.from_toml(args.config) if args.config else InferenceConfig()
     if args.rotation is not None:
         config = replace(config, rotation=args.rotation)

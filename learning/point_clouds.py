@@ -9,6 +9,7 @@ grid filter (one averaged point per occupied ``voxel_m`` cube), as in the paper 
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +17,8 @@ import numpy as np
 
 from hardware import config as hardware_config
 from learning.errors import PointCloudError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -135,14 +138,75 @@ def model_point_cloud(mesh, config: ModelCloudConfig | None = None) -> np.ndarra
     return voxel_downsample(merged, config.voxel_m)
 
 
-def read_point_cloud(path) -> np.ndarray:
-    """Points (N, 3) float64 of a .pcd/.ply/.xyz/.pts point cloud file; PointCloudError if unreadable."""
+#: Largest object extent (bounding-box diagonal) a hand grasps [m]: more means other units.
+MAX_EXTENT_M = 1.0
+#: Smallest [m]: less is a speck, or a file in km.
+MIN_EXTENT_M = 0.005
+#: Default bound on the points a command keeps from one file (more are subsampled).
+MAX_POINTS = 200_000
+
+
+def read_point_cloud(path, max_points: int | None = MAX_POINTS) -> np.ndarray:
+    """Points (N, 3) float64 of a .pcd/.ply/.xyz/.pts/.npy point cloud file.
+
+    The file's structure is checked first (``sim_backend.mesh_files``: a header may not
+    declare more than the file holds), so memory stays bounded by the file size; then the
+    points must be finite, and more than ``max_points`` are subsampled (``limit_points``).
+    ``PointCloudError`` naming the file otherwise."""
     import open3d as o3d
+
+    from sim_backend.errors import SimError
+    from sim_backend.mesh_files import check_file
 
     path = Path(path)
     if not path.is_file():
         raise PointCloudError(f"point cloud file {path} does not exist")
-    points = np.asarray(o3d.io.read_point_cloud(str(path)).points, dtype=np.float64)
-    if len(points) == 0:
-        raise PointCloudError(f"point cloud file {path} is unreadable or holds no points")
-    return points
+    if path.suffix.lower() == ".npy":
+        points = read_npy_points(path)
+    else:
+        try:
+            check_file(path)
+        except SimError as exc:
+            raise PointCloudError(str(exc)) from None
+        points = np.asarray(o3d.io.read_point_cloud(str(path)).points, dtype=np.float64)
+        if len(points) == 0:
+            raise PointCloudError(f"point cloud file {path} is unreadable or holds no points")
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise PointCloudError(f"{path}: {int(bad.sum())} of {len(points)} points have NaN/inf coordinates")
+    return limit_points(points, max_points, str(path))
+
+
+def read_npy_points(path) -> np.ndarray:
+    """(N, 3) float64 of a .npy file, its shape checked before the data is read."""
+    path = Path(path)
+    try:
+        arr = np.load(path, allow_pickle=False, mmap_mode="r")
+    except (OSError, ValueError, EOFError) as exc:
+        raise PointCloudError(f"{path}: cannot read it as a .npy array: {exc or type(exc).__name__}") from None
+    if arr.ndim != 2 or arr.shape[1] != 3 or arr.dtype.kind not in "fiu":
+        raise PointCloudError(f"{path}: expected an (N, 3) array of numbers, got shape {arr.shape} {arr.dtype}")
+    return np.array(arr, dtype=np.float64)
+
+
+def limit_points(points: np.ndarray, max_points: int | None, source: str) -> np.ndarray:
+    """At most ``max_points`` of ``points``: a uniform random subset (seed 0, order kept)."""
+    if max_points is None or len(points) <= max_points:
+        return points
+    if max_points < 1:
+        raise PointCloudError(f"max_points must be >= 1, got {max_points}")
+    keep = np.sort(np.random.default_rng(0).choice(len(points), size=int(max_points), replace=False))
+    log.warning("%s: %d points, kept a random %d (--max-points)", source, len(points), max_points)
+    return points[keep]
+
+
+def check_extent(points: np.ndarray, source: str) -> None:
+    """``PointCloudError`` unless the bounding-box diagonal is within [MIN_EXTENT_M,
+    MAX_EXTENT_M]: a cloud in millimetres (extent ~100) says so instead of "converging"."""
+    extent = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    if extent > MAX_EXTENT_M:
+        raise PointCloudError(f"{source}: the points span {extent:.3g} (bounding-box diagonal), more than an object "
+                              f"a hand grasps ({MAX_EXTENT_M} m); coordinates must be metres (mm? use --scale 0.001)")
+    if extent < MIN_EXTENT_M:
+        raise PointCloudError(f"{source}: the points span only {extent:.3g} m (< {MIN_EXTENT_M} m); coordinates "
+                              "must be metres")

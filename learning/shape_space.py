@@ -247,6 +247,10 @@ class ShapeSpace:
                                   "'exograsp shapespace build'")
         if meta.get("format") != FORMAT:
             raise ShapeSpaceError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+        bad = [k for k, v in arrays.items() if v.dtype.kind in "fc" and not np.isfinite(v).all()]
+        if bad:
+            raise ShapeSpaceError(f"{path}: NaN or infinite values in {', '.join(sorted(bad))}; the file is corrupt, "
+                                  "build the shape space again")
         M, K = arrays["canonical"].shape[0], arrays["components"].shape[0]
         if (arrays["G"].shape != (M, M) or arrays["components"].shape[1] != 3 * M
                 or arrays["w_basis"].shape != (K, M, 3)):

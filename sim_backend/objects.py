@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from sim_backend.errors import SimError
+from sim_backend.mesh_files import check_file
 from sim_backend.mesh_geometry import convex_decomposition, convex_hull, is_closed, revolve, volume_integrals
 
 OBJECT_NAMES = ("sphere", "glass")
@@ -232,6 +233,7 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         raise SimError(f"mesh file {path}: suffix {path.suffix!r} unsupported; expected one of {MESH_SUFFIXES}")
     if not path.is_file():
         raise SimError(f"mesh file {path} does not exist; give the path of a .obj/.stl/.ply file")
+    check_file(path)  # a truncated file or a lying header: a clear error before open3d allocates
     import open3d as o3d
 
     mesh = o3d.io.read_triangle_mesh(str(path))
