@@ -40,7 +40,7 @@ import os
 import secrets
 from pathlib import Path
 
-from teleop import topics
+from teleop.bus import topics
 
 IDENTITIES = ("teleop", "hand", "exo", "recorder", "monitor")
 CLIENTS = IDENTITIES[1:]

@@ -17,7 +17,7 @@ FLOOD = int(os.environ.get('FLOOD', '1'))
 
 from hardware import svh
 from hardware.clock import SimClock
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from teleop.bus import LocalBus
 from teleop.nodes import HandNode
 from teleop.nodes.node import COMMAND_BURST, MAX_COMMAND_RATE_HZ, CommandBudget

@@ -18,7 +18,7 @@ from recordings.errors import RecordingError
 from recordings.mcap_writer import SessionWriter
 from recordings.reader import Recording
 from recordings.replay import check_display
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from tests.test_export import SCRIPT
 from tests.test_recorder import record_lockstep
 

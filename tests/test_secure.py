@@ -15,7 +15,7 @@ import pytest
 from exograsp import secure
 from exograsp.cli import main
 from hardware import svh, uhex
-from teleop import codec, topics
+from teleop.bus import codec, topics
 from teleop.bus import BusConfig, ZenohBus, add_bus_arguments, bus_config_from_args
 from teleop.errors import BusError
 
