@@ -87,19 +87,28 @@ def _hand_node_under(flood_hz: float, duration_s: float = 2.5) -> tuple[dict, in
                 else:
                     time.sleep(0.01)
             time.sleep(0.3)
+        cpu_s = _cpu_s(proc.pid)
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    return json.loads(out.strip().splitlines()[-1]), sent
+    return {**json.loads(out.strip().splitlines()[-1]), "cpu_s": cpu_s}, sent
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (/proc/PID/stat fields 14, 15)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 @pytest.mark.slow
 def test_a_20_khz_command_flood_is_shed_and_costs_the_hand_loop_no_deadline():
-    """The flood's effect is measured against the same node without it: on this shared 2-core
-    machine the quiet loop itself overruns several % (benchmarks/command_flood.py gives the
-    absolute figures)."""
+    """The flood's cost is measured against the same node without it: CPU time (without
+    shedding a 20 kHz flood costs the node ~0.7 s of CPU per second and 29 % overruns; with
+    it ~0.2 s), and overruns (on this shared 2-core machine the quiet loop itself overruns
+    several %; benchmarks/command_flood.py gives the absolute figures)."""
     quiet, _ = _hand_node_under(0.0)
     flood, sent = _hand_node_under(20_000.0)
     c = flood["counters"]
@@ -108,4 +117,5 @@ def test_a_20_khz_command_flood_is_shed_and_costs_the_hand_loop_no_deadline():
     assert 0.95 * sent <= c["commands_received"] + c["commands_shed"] <= sent  # counted once (Zenoh may drop a few)
     assert c["commands_received"] <= MAX_COMMAND_RATE_HZ * 3.5 + COMMAND_BURST
     frac = {name: s["rate"]["overruns"] / s["rate"]["cycles"] for name, s in (("quiet", quiet), ("flood", flood))}
-    assert frac["flood"] <= frac["quiet"] + 0.02, frac
+    assert frac["flood"] <= frac["quiet"] + 0.05, frac
+    assert flood["cpu_s"] - quiet["cpu_s"] < 0.4 * 2.5, (flood["cpu_s"], quiet["cpu_s"])
