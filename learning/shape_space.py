@@ -28,6 +28,8 @@ instances. A fitted space saves to and loads from one ``.npz`` file with JSON me
 from __future__ import annotations
 
 import json
+import zipfile
+import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -233,6 +235,17 @@ class ShapeSpace:
     def load(cls, path) -> "ShapeSpace":
         """A fitted shape space from :meth:`save`'s file; ``ShapeSpaceError`` if unreadable or inconsistent."""
         path = Path(path)
+        try:
+            return cls._load(path)
+        except ShapeSpaceError:
+            raise
+        except (OSError, ValueError, EOFError, KeyError, TypeError, IndexError, AttributeError,
+                zipfile.BadZipFile, zlib.error) as exc:  # a damaged or foreign archive
+            raise ShapeSpaceError(f"{path}: cannot read it as a shape-space .npz file: "
+                                  f"{type(exc).__name__}: {exc}") from None
+
+    @classmethod
+    def _load(cls, path: Path) -> "ShapeSpace":
         try:
             data = np.load(path, allow_pickle=False)
             if not isinstance(data, np.lib.npyio.NpzFile):

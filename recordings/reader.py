@@ -254,6 +254,9 @@ class Recording:
         from teleop.bus.codec import stamp_seconds
 
         wanted = [t for t in topics if t in self.channels]
+        other = [t for t in wanted if self.channels[t] != "sensor_msgs/msg/JointState"]
+        if other:
+            raise RecordingError(f"{self.path}: {other[0]} holds {self.channels[other[0]]}, not JointState")
         acc: dict[str, dict] = {t: {"names": None, "t": [], "stamp": [], "position": [], "velocity": [],
                                     "effort": []} for t in wanted}
         if not wanted:
