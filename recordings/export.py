@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
 
-import numpy as np
 
 from recordings.errors import RecordingError
 from recordings.labels import canonical_label, check_outcome, check_seconds, label_key

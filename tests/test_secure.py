@@ -82,12 +82,12 @@ def test_secure_option_picks_the_identity_file_and_names_a_missing_one(tmp_path)
     p = argparse.ArgumentParser()
     add_bus_arguments(p)
     c = bus_config_from_args(p.parse_args(["--secure", str(tmp_path)]), identity="hand")
-    assert c.secure == str(tmp_path / "hand.json5")
+    assert c.secure_file() == tmp_path / "hand.json5"
     with pytest.raises(BusError, match="no hand.json5 there; create the deployment with 'exograsp secure init"):
         bus_config_from_args(p.parse_args(["--secure", str(tmp_path / "none")]), identity="hand")
     assert bus_config_from_args(p.parse_args([])) == BusConfig()  # the embedded default is unchanged
     with pytest.raises(BusError, match="router, the teleop node"):  # a client without its router
-        ZenohBus(BusConfig(secure=str(tmp_path / "monitor.json5")))
+        ZenohBus(BusConfig(secure=str(tmp_path), identity="monitor"))
 
 
 def _session(path: str):

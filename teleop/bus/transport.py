@@ -27,7 +27,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from hardware.config import read_toml_table
 from teleop.bus import topics
 from teleop.bus.codec import RejectCounter
 from teleop.errors import BusError
@@ -46,9 +45,11 @@ class BusConfig:
     ``udp/...``); ``mode``: ``peer`` (default), ``client`` (through a router only) or
     ``router``; ``multicast_scouting``: discover peers by UDP multicast (off by default: it
     reaches other machines on the LAN); ``rendezvous``: the loopback endpoint used when
-    neither ``connect`` nor ``listen`` is given ("" disables the rendezvous); ``secure``: a
-    Zenoh configuration file of one identity of a secured deployment (``exograsp secure
-    init``), used as it is (``connect``/``listen``, when given, replace its endpoints).
+    neither ``connect`` nor ``listen`` is given ("" disables the rendezvous); ``secure``: the
+    folder of a secured deployment (``exograsp secure init DIR``): the session then loads
+    ``DIR/<identity>.json5`` as it is (credentials, access control; ``connect``/``listen``,
+    when given, replace its endpoints); ``identity``: which one (each command sets its own:
+    the node's name, ``recorder`` for ``record``; default ``monitor``).
     """
 
     connect: tuple[str, ...] = ()
@@ -57,6 +58,7 @@ class BusConfig:
     multicast_scouting: bool = False
     rendezvous: str = "tcp/127.0.0.1:7447"
     secure: str = ""
+    identity: str = ""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -67,29 +69,24 @@ class BusConfig:
         object.__setattr__(self, "connect", tuple(self.connect))
         object.__setattr__(self, "listen", tuple(self.listen))
 
-    @classmethod
-    def from_dict(cls, d: dict) -> BusConfig:
-        """From a TOML table such as ``[bus] connect = ["tcp/10.0.0.2:7447"]``."""
-        unknown = set(d) - {"connect", "listen", "mode", "multicast_scouting", "rendezvous", "secure"}
-        if unknown:
-            raise BusError(f"unknown bus settings {sorted(unknown)}; valid: connect, listen, mode, "
-                           "multicast_scouting, rendezvous, secure")
-        return cls(**{k: tuple(v) if k in ("connect", "listen") else v for k, v in d.items()})
-
-    @classmethod
-    def from_toml(cls, path) -> BusConfig:
-        """From the ``[bus]`` table of a TOML file (defaults when it has none)."""
-        return cls.from_dict(read_toml_table(path, "bus", what="bus config", error=BusError))
+    def secure_file(self) -> Path:
+        """``secure/<identity>.json5``; ``BusError`` naming the fix when it is missing."""
+        path = Path(self.secure) / f"{self.identity or 'monitor'}.json5"
+        if not path.is_file():
+            raise BusError(f"bus.secure {self.secure}: no {path.name} there; create the deployment with "
+                           f"'exograsp secure init {self.secure}'")
+        return path
 
     def zenoh_config(self, connect=None, listen=None):
         """The ``zenoh.Config`` of these settings (``connect``/``listen`` override them)."""
         import zenoh
 
         if self.secure:
+            path = self.secure_file()
             try:
-                conf = zenoh.Config.from_file(self.secure)
+                conf = zenoh.Config.from_file(str(path))
             except zenoh.ZError as exc:
-                raise BusError(f"cannot load the secured configuration {self.secure}: {exc}") from None
+                raise BusError(f"cannot load the secured configuration {path}: {exc}") from None
             for key, endpoints in (("connect", connect or self.connect), ("listen", listen or self.listen)):
                 if endpoints:
                     conf.insert_json5(f"{key}/endpoints", json.dumps(list(endpoints)))
@@ -342,12 +339,10 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def bus_config_from_args(args: argparse.Namespace, identity: str = "monitor") -> BusConfig:
-    """The bus settings of a command's options; with ``--secure DIR``, ``DIR/<identity>.json5``."""
-    secure = getattr(args, "secure", None)
-    path = ""
-    if secure:
-        path = Path(secure) / f"{identity}.json5"
-        if not path.is_file():
-            raise BusError(f"--secure {secure}: no {path.name} there; create the deployment with "
-                           f"'exograsp secure init {secure}'")
-    return BusConfig(connect=tuple(args.connect or ()), listen=tuple(args.listen or ()), secure=str(path))
+    """The bus settings of a command's options; with ``--secure DIR``, ``DIR/<identity>.json5``
+    (checked here, before anything starts)."""
+    config = BusConfig(connect=tuple(args.connect or ()), listen=tuple(args.listen or ()),
+                       secure=getattr(args, "secure", None) or "", identity=identity)
+    if config.secure:
+        config.secure_file()
+    return config
