@@ -52,11 +52,14 @@ def register(subparsers) -> None:
         add_spec_arguments(sp, "--spec")
         sp.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (default: run until SIGINT/SIGTERM)")
-        g = sp.add_argument_group("bus (shorthands for --set bus.connect/bus.listen)")
+        g = sp.add_argument_group("bus (shorthands for --set bus.connect/bus.listen/bus.secure)")
         g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                        help="connect to a peer or router, e.g. tcp/192.168.1.10:7447 (repeatable)")
         g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                        help="listen for peers, e.g. tcp/0.0.0.0:7447 (repeatable)")
+        g.add_argument("--secure", default=None, metavar="DIR",
+                       help=f"a secured deployment ('exograsp secure init DIR'): use DIR/{name}.json5 "
+                            "(docs/deployment.md)")
         g = sp.add_argument_group("shorthands (each is one --set)")
         g.add_argument("--rate-hz", type=float, default=None, help=f"{name}.rate_hz")
         if name != "teleop":

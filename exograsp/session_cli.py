@@ -91,6 +91,10 @@ def run_session(args) -> int:
 
     try:
         spec = spec_from_args(args)  # every error in the spec is found here, before any process starts
+        if spec.bus.secure and not args.lockstep:
+            raise TeleopError(f"bus.secure = {spec.bus.secure!r}: a secured deployment runs each node with its "
+                              "own identity: start 'exograsp node teleop|hand|exo --secure DIR' and "
+                              "'exograsp record --secure DIR' (docs/deployment.md)")
         recording = _run_lockstep(args, spec) if args.lockstep else _run_realtime(args, spec)
     except TeleopError as exc:
         print(f"error: {exc}", file=sys.stderr)

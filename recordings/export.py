@@ -201,6 +201,7 @@ def export(
     for path in tqdm(files, desc="export", unit="session", disable=None if progress else True):
         try:
             with Recording(path) as rec:
+                rec.verify()  # every chunk's CRC: a damaged file is reported, not half-exported
                 r, n = rows_of(rec, flt)
             for key, v in n.items():
                 if names.get(key, v) != v:

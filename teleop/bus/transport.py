@@ -341,8 +341,9 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
 def bus_config_from_args(args: argparse.Namespace, identity: str = "monitor") -> BusConfig:
     """The bus settings of a command's options; with ``--secure DIR``, ``DIR/<identity>.json5``
     (checked here, before anything starts)."""
-    config = BusConfig(connect=tuple(args.connect or ()), listen=tuple(args.listen or ()),
-                       secure=getattr(args, "secure", None) or "", identity=identity)
+    secure = getattr(args, "secure", None) or ""
+    config = BusConfig(connect=tuple(args.connect or ()), listen=tuple(args.listen or ()), secure=secure,
+                       identity=identity if secure else "")
     if config.secure:
         config.secure_file()
     return config
