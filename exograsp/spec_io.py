@@ -70,15 +70,23 @@ def set_key(data: dict, key: str, value) -> None:
 def resolve_defaults(data: dict) -> dict:
     """The simulation's choices a spec left open, written into it (so that the effective
     spec says them): a sim exo's program for the object and its damping caps."""
-    if data.get("exo", {}).get("driver", "sim") != "sim":
+    table = lambda d, key: d.get(key, {}) if isinstance(d.get(key, {}), dict) else None  # noqa: E731
+    exo = table(data, "exo")
+    if exo is None or exo.get("driver", "sim") != "sim":
+        return data  # (a value where a table belongs is reported by ``build``)
+    scenario = table(data, "scenario")
+    if scenario is not None and not scenario.get("program"):
+        obj = table(scenario, "object")
+        name = obj.get("name", "glass") if obj is not None else None
+        program = sim_scenario.PROGRAM_FOR_OBJECT.get(name) if isinstance(name, str) else None
+        data["scenario"] = {**scenario, "program": program or "power_sphere"}
+    teleop = table(data, "teleop")
+    passivity = table(teleop, "passivity") if teleop is not None else None
+    if passivity is None:
         return data
-    scenario = data.setdefault("scenario", {})
-    if not scenario.get("program"):
-        name = scenario.get("object", {}).get("name", "glass")
-        scenario["program"] = sim_scenario.PROGRAM_FOR_OBJECT.get(name, "power_sphere")
-    passivity = data.setdefault("teleop", {}).setdefault("passivity", {})
+    data["teleop"] = {**teleop, "passivity": passivity}
     if "max_damping_nm_s_rad" not in passivity:
-        rate_hz = data.get("exo", {}).get("rate_hz", 1000.0)
+        rate_hz = exo.get("rate_hz", 1000.0)
         if isinstance(rate_hz, (int, float)) and not isinstance(rate_hz, bool) and rate_hz > 0:
             passivity["max_damping_nm_s_rad"] = list(sim_scenario.sim_damping_caps(float(rate_hz)))
     return data

@@ -209,7 +209,7 @@ _toml_table = st.sampled_from(["run", "hand", "exo", "teleop", "bus", "recorder"
 
 
 @pytest.mark.skipif(importlib.util.find_spec("exograsp.spec_io") is None, reason="the SessionSpec loader is not merged")
-@FUZZ
+@settings(FUZZ, max_examples=20)  # one load_spec takes ~1 s here (it resolves drivers and the scene)
 @given(entries=st.lists(st.tuples(_toml_table, _toml_key, _toml_value), max_size=4))
 def test_session_specs_raise_only_spec_errors(rss_guard, entries):
     from exograsp import spec_io
