@@ -50,7 +50,7 @@ def register(subparsers) -> None:
         sp = kinds.add_parser(name, help=NODE_HELP[name],
                               description=f"Run {NODE_HELP[name]} (topics: docs/bus.md; settings: docs/spec.md).")
         add_spec_arguments(sp, "--spec")
-        sp.add_argument("--duration", type=float, default=None, metavar="S",
+        sp.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
                         help="stop after S seconds (default: run until SIGINT/SIGTERM)")
         g = sp.add_argument_group("bus (shorthands for --set bus.connect/bus.listen/bus.secure)")
         g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
@@ -77,6 +77,17 @@ def register(subparsers) -> None:
         if name == "teleop":
             g.add_argument("--feedback-gain", type=float, default=None, help="teleop.feedback_gain")
         sp.set_defaults(func=run_node)
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (value > 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text}")
+    return value
 
 
 def _driver_names(kind: str) -> list[str]:

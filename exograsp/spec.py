@@ -49,7 +49,10 @@ from pathlib import Path
 
 from hardware.driver import Driver
 from hardware.registry import exo_driver_class, hand_driver_class
+from sim_backend.errors import SimError
+from sim_backend.mesh_files import check_file
 from sim_backend.objects import MESH_SUFFIXES, OBJECT_NAMES
+from sim_backend.postures.loader import load_program
 from teleop.bus import BusConfig
 from teleop.calibration import CalibrationConfig
 from teleop.errors import TeleopConfigError
@@ -124,6 +127,11 @@ class ObjectSpec:
         if self.name not in OBJECT_NAMES and Path(self.name).suffix.lower() not in MESH_SUFFIXES:
             raise SpecError(f"scenario.object.name: unknown object {self.name!r}; valid: {', '.join(OBJECT_NAMES)} "
                             f"or the path of a mesh file ({'/'.join(MESH_SUFFIXES)})")
+        if self.kind == "mesh":  # a missing or truncated mesh is found here, before any node starts
+            try:
+                check_file(self.name)
+            except SimError as exc:
+                raise SpecError(f"scenario.object.name: {exc}") from None
 
     @property
     def kind(self) -> str:
@@ -147,6 +155,13 @@ class ScenarioSpec:
     program: str = ""
     approach_s: float = 0.5
     object: ObjectSpec = field(default_factory=ObjectSpec)
+
+    def __post_init__(self) -> None:
+        if self.program:
+            try:
+                load_program(self.program)  # unknown names and bad steps, before any node starts
+            except SimError as exc:
+                raise SpecError(f"scenario.program: {exc}") from None
 
 
 @dataclass(frozen=True)

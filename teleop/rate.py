@@ -29,7 +29,8 @@ class RateStats:
     max_period_s: float
 
     def as_dict(self) -> dict:
-        return dict(self.__dict__)
+        """The fields, with None for the periods of a run too short to measure (JSON has no NaN)."""
+        return {k: None if isinstance(v, float) and v != v else v for k, v in self.__dict__.items()}
 
 
 class RateLimiter:
