@@ -141,7 +141,7 @@ class VirtualOperator:
         self.q_ref_rad = start.q_rad.copy()
         self.tau_ext_nm = np.zeros(uhex.N_JOINTS)
         self.phase = "rest" if self.program else "done"
-        self.episode = 0
+        self.episode = -1  # the first episode is 0, as recordings info, keys and export number them
         self.label = ""
         self._events: list[dict] = []
         self._queue = [(s, r) for s in (self.program.steps if self.program else ()) for r in range(s.repetitions)]

@@ -109,7 +109,7 @@ def test_stable_grasp_needs_enough_felt_force(lib):
     firm = _run(VirtualOperator("power_sphere", library=lib), np.radians(25.0), k_wall=4.0)
     sg = [e for e in firm if e["kind"] == "stable_grasp"][0]
     assert sg["felt_torque_nm"] >= 0.04
-    assert sg["episode"] == 1 and sg["label"] == "feix_11_power_sphere" and sg["feix_id"] == 11
+    assert sg["episode"] == 0 and sg["label"] == "feix_11_power_sphere" and sg["feix_id"] == 11
 
 
 def test_event_sequence_redo_and_determinism(lib):
@@ -128,7 +128,7 @@ def test_event_sequence_redo_and_determinism(lib):
     events, q_end = session(True)
     kinds = [e["kind"] for e in events]
     assert kinds == ["episode_start", "stable_grasp", "episode_stop"] * 3
-    assert [e["episode"] for e in events[::3]] == [1, 2, 3]
+    assert [e["episode"] for e in events[::3]] == [0, 1, 2]
     assert all(e["outcome"] == "success" for e in events if e["kind"] == "episode_stop")
     assert events[0]["stamp_s"] == pytest.approx(10.0)
     stamps = [e["stamp_s"] for e in events]
