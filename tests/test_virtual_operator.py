@@ -185,7 +185,7 @@ def test_open_configurations_are_marked_once_settled(lib, tmp_path):
     events, q_marked = [], None
     while not op.done:
         # the second posture is shaken by an oscillating torque and never settles
-        shake = 0.05 * np.sin(2 * np.pi * 5 * op.t_s) if op.episode == 2 else 0.0
+        shake = 0.05 * np.sin(2 * np.pi * 5 * op.t_s) if op.episode == 1 else 0.0
         op.step(DT, np.full(14, shake))
         new = op.pop_events()
         if q_marked is None and any(e["kind"] == "stable_grasp" for e in new):
