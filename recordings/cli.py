@@ -263,7 +263,7 @@ def _ls(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from recordings.mcap_writer import RECORDER_STATS_METADATA
+    from recordings.mcap_writer import GAPS_METADATA, RECORDER_STATS_METADATA
     from recordings.reader import Recording
 
     with Recording(args.file) as rec:
@@ -279,9 +279,12 @@ def _info(args: argparse.Namespace) -> int:
                   f"{stats[topic].get('rejected', '-'):>9}")
         if not stats:
             print("  (no recorder_stats record: the recorder did not finish this file)")
+        for topic, windows in rec.metadata_values(GAPS_METADATA).items():
+            spans = ", ".join(f"{(a - rec.start_ns) * 1e-9:.3f}-{(b - rec.start_ns) * 1e-9:.3f} s" for a, b in windows)
+            print(f"  gap: {_shown(topic)} silent {spans}")
         print("metadata:")
         for name, values in rec.metadata().items():
-            if name != RECORDER_STATS_METADATA:
+            if name not in (RECORDER_STATS_METADATA, GAPS_METADATA):
                 print(f"  [{_shown(name)}] " + ", ".join(f"{_shown(k)}={_shown(v)}" for k, v in values.items()))
         for topic, what in rec.foreign_channels.items():
             print(f"  {_shown(topic):<34} skipped: {what} is not ROS 2 CDR")

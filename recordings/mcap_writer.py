@@ -24,6 +24,8 @@ SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 SESSION_METADATA = "exograsp.session"
 RECORDER_STATS_METADATA = "exograsp.recorder_stats"
+#: topic -> [[from_ns, to_ns], ...]: silences of a periodic topic (a node killed, the bus cut)
+GAPS_METADATA = "exograsp.gaps"
 URDF_ATTACHMENT = "hand.urdf"
 COMPRESSIONS = ("zstd", "lz4", "none")
 
@@ -134,9 +136,13 @@ class SessionWriter:
             return
         self._closed = True
         try:
-            self._writer.finish()
-        finally:
-            self._file.close()
+            try:
+                self._writer.finish()
+            finally:
+                self._file.close()
+        except OSError as exc:  # a full disk, a file-size limit, a vanished mount
+            raise RecordingError(f"{self.path}: cannot finish the file: {exc.strerror or exc}; the chunks written "
+                                 f"before are kept: recover them with 'exograsp recordings repair {self.path}'") from exc
 
     def __enter__(self) -> "SessionWriter":
         return self

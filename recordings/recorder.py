@@ -26,13 +26,17 @@ from typing import Mapping
 from hardware.clock import WallClock
 from hardware.config import read_toml_table
 from recordings.errors import RecordingError
-from recordings.mcap_writer import RECORDER_STATS_METADATA, SESSION_METADATA, URDF_ATTACHMENT, SessionWriter
+from recordings.mcap_writer import GAPS_METADATA, RECORDER_STATS_METADATA, SESSION_METADATA, URDF_ATTACHMENT, SessionWriter
 
 log = logging.getLogger(__name__)
 
 _STOP = object()
 _CDR_LE = b"\x00\x01"
 _CDR_BE = b"\x00\x00"
+
+
+#: Shortest silence of a periodic topic counted as a gap [s] (see ``Recorder._gap_ns``).
+GAP_MIN_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -188,6 +192,9 @@ class Recorder:
         self._error: BaseException | None = None
         self._warned: Counter = Counter()
         self._header_types: dict[str, bool] = {}
+        #: topic -> receive time of its newest message [ns]; topic -> [[from_ns, to_ns], ...]
+        self._last_ns: dict[str, int] = {}
+        self.gaps: dict[str, list[list[int]]] = {}
 
         t0_ns = self._now_ns()
         session = {
@@ -285,8 +292,28 @@ class Recorder:
             self._writer.channel_id(key, msg_type, msgdef, meta)
         stamp_ns = header_stamp_ns(payload) if self._header_types[key] else None
         self._writer.write(key, payload, t_ns, t_ns if stamp_ns is None else stamp_ns)
+        last = self._last_ns.get(key)
+        if last is not None and t_ns - last > self._gap_ns(key):
+            self.gaps.setdefault(key, []).append([last, t_ns])  # e.g. a node killed and restarted
+        self._last_ns[key] = t_ns
         with self._lock:
             self.counts[key].written += 1
+
+    def _gap_ns(self, key: str) -> int:
+        """A silence longer than this on ``key`` is a gap: 20 periods of its nominal rate, at
+        least ``GAP_MIN_S`` (topics without a rate: events, tools' own: never)."""
+        spec = self._specs.get(key)
+        if spec is None or not spec.rate_hz > 0:
+            return 1 << 62
+        return int(max(20.0 / spec.rate_hz, GAP_MIN_S) * 1e9)
+
+    def open_gaps(self, now_ns: int) -> dict[str, list[list[int]]]:
+        """``gaps`` plus, for each topic silent since longer than its threshold, the gap up to ``now_ns``."""
+        out = {k: [list(g) for g in v] for k, v in self.gaps.items()}
+        for key, last in self._last_ns.items():
+            if now_ns - last > self._gap_ns(key):
+                out.setdefault(key, []).append([last, now_ns])
+        return out
 
     # -- lifecycle ------------------------------------------------------------------------
     def stats(self) -> dict[str, TopicCounts]:
@@ -318,10 +345,12 @@ class Recorder:
         stats = self.stats()
         try:
             if self._error is None:
+                stop_ns = self._now_ns()
                 self._writer.add_metadata(
                     RECORDER_STATS_METADATA,
-                    {"stop_log_time_ns": self._now_ns(), **{k: vars(v) for k, v in stats.items()}},
+                    {"stop_log_time_ns": stop_ns, **{k: vars(v) for k, v in stats.items()}},
                 )
+                self._writer.add_metadata(GAPS_METADATA, self.open_gaps(stop_ns))
         finally:
             self._writer.close()
         if self._error is not None:

@@ -1,0 +1,139 @@
+"""Faults: a node dying mid-session (the recording marks the gap), a full disk while
+recording, a clock jump, the bus cut and restored."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from exograsp.cli import main
+from hardware.clock import SimClock
+from recordings.mcap_writer import GAPS_METADATA
+from recordings.reader import Recording
+from recordings.recorder import Recorder
+from recordings.repair import repair
+from recordings.traffic import SessionTraffic, run_traffic
+from teleop.bus import BusConfig, LocalBus, ZenohBus, topics
+from teleop.rate import RateLimiter
+from tests.test_recorder import META
+
+
+def test_a_node_silent_for_a_while_is_a_gap_in_the_recording_and_nothing_before_it_is_lost(tmp_path, capsys):
+    """The hand node 'dies' from 1.0 s to 2.0 s (its topics stop), then comes back."""
+    clock, source, sink = SimClock(), LocalBus(), LocalBus()
+    path = tmp_path / "g.mcap"
+    recorder = Recorder(sink, path, META, clock)
+    dead = {"now": False}
+    pubs: dict = {}
+
+    def relay(key: str, payload: bytes) -> None:
+        if not (dead["now"] and key.startswith("exograsp/hand/")):
+            (pubs.get(key) or pubs.setdefault(key, sink.publisher(key))).put(payload)
+
+    source.subscribe("exograsp/**", relay)
+    traffic = SessionTraffic(source, clock)
+    run_traffic(traffic, 3.0, on_tick=lambda i: dead.update(now=200 <= i < 400))  # ticks are 5 ms
+    recorder.close()
+    with Recording(path) as rec:
+        gaps = rec.metadata_values(GAPS_METADATA)
+        counts = rec.message_counts
+        t0 = rec.start_ns
+    assert set(gaps) == {topics.HAND_JOINT_STATES, topics.HAND_CHANNEL_STATES, topics.HAND_COMMANDS}
+    for topic in (topics.HAND_JOINT_STATES, topics.HAND_CHANNEL_STATES):
+        [(a, b)] = gaps[topic]
+        assert ((a - t0) * 1e-9, (b - t0) * 1e-9) == pytest.approx((1.000, 2.005), abs=1e-6)  # last before, first after
+        assert counts[topic] == 400  # 200 Hz for the 2 s it was alive: everything before and after
+    assert counts[topics.EXO_JOINT_STATES] == 600
+    assert main(["recordings", "info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert f"gap: {topics.HAND_JOINT_STATES} silent 1.000-2.005 s" in out, out
+
+
+_FULL_DISK = textwrap.dedent("""
+    import resource, signal, sys
+    from hardware.clock import SimClock
+    from recordings.errors import RecordingError
+    from recordings.recorder import Recorder, RecorderConfig
+    from recordings.traffic import SessionTraffic, run_traffic
+    from teleop.bus import LocalBus
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)          # a write past the limit fails with EFBIG
+    resource.setrlimit(resource.RLIMIT_FSIZE, (150_000, 150_000))  # the disk is full at 150 kB
+    clock, bus = SimClock(), LocalBus()
+    rec = Recorder(bus, sys.argv[1], {}, clock, config=RecorderConfig(chunk_size_bytes=16_384, compression="none"))
+    run_traffic(SessionTraffic(bus, clock), 5.0)
+    try:
+        rec.close()
+    except RecordingError as exc:
+        print("error:", exc)
+        sys.exit(1)
+""")
+
+
+def test_a_full_disk_while_recording_is_a_clear_error_and_the_file_is_valid_to_the_last_chunk(tmp_path):
+    path = tmp_path / "full.mcap"
+    proc = subprocess.run([sys.executable, "-c", _FULL_DISK, str(path)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stdout.startswith("error: ") and "File too large" in proc.stdout, proc.stdout
+    assert 100_000 < path.stat().st_size <= 150_000
+    report = repair(path, tmp_path / "fixed.mcap")
+    assert report.chunks >= 5 and report.messages > 200
+    with Recording(tmp_path / "fixed.mcap") as rec:
+        assert rec.verify() == report.messages  # every recovered chunk is whole and its CRC right
+        hand = rec.joint_states(topics.HAND_JOINT_STATES)
+        assert (hand.log_time_ns[1:] > hand.log_time_ns[:-1]).all()
+
+
+def test_a_clock_jump_costs_one_overrun_and_no_burst_of_cycles():
+    clock = SimClock()
+    limiter = RateLimiter(1000.0, clock)
+    for _ in range(10):
+        limiter.sleep()
+    clock.advance_s(5.0)  # the loop stalled 5 s (or the clock jumped)
+    t_before = clock.now_s()
+    limiter.sleep()
+    limiter.sleep()
+    assert limiter.overruns == 1
+    assert clock.now_s() - t_before == pytest.approx(0.001, abs=1e-9)  # no catch-up of 5000 cycles
+
+
+def _free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+@pytest.mark.slow
+def test_the_bus_reconnects_after_the_peer_it_listens_to_restarts():
+    endpoint = _free_endpoint()
+    got: list[bytes] = []
+    a = ZenohBus(BusConfig(listen=(endpoint,)))
+    b = ZenohBus(BusConfig(connect=(endpoint,)))
+    try:
+        b.subscribe(topics.EVENTS, lambda key, payload: got.append(payload))
+        pub = a.publisher(topics.EVENTS)
+
+        def delivered(tag: bytes, timeout_s: float) -> bool:
+            t_end = time.monotonic() + timeout_s
+            while time.monotonic() < t_end:
+                pub.put(tag)
+                time.sleep(0.05)
+                if tag in got:
+                    return True
+            return False
+
+        assert delivered(b"before", 10.0)
+        a.close()  # the peer (or the link to it) goes away
+        time.sleep(0.5)
+        a = ZenohBus(BusConfig(listen=(endpoint,)))
+        pub = a.publisher(topics.EVENTS)
+        assert delivered(b"after", 20.0), "the subscriber never got messages again"
+    finally:
+        a.close()
+        b.close()
+    assert json.dumps(len(got)) != "0"
