@@ -137,3 +137,24 @@ def test_the_bus_reconnects_after_the_peer_it_listens_to_restarts():
         a.close()
         b.close()
     assert json.dumps(len(got)) != "0"
+
+
+@pytest.mark.slow
+def test_10x_load_on_bus_and_recorder_is_survived_and_every_loss_counted():
+    """``benchmarks/load_10x.py`` for 3 s (the 60 s figures are in docs/reliability.md)."""
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "benchmarks" / "load_10x.py"
+    proc = subprocess.run([sys.executable, str(bench), "--seconds", "3", "--json"], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["exit_codes"] == {"hand": 0, "record": 0}  # no crash, clean shutdown
+    for topic, c in result["per_topic"].items():
+        assert c["received"] == c["written"] + c["dropped"] + c["rejected"], (topic, c)  # the recorder's own books
+        assert 0 <= c["published"] - c["received"], (topic, c)
+    t = result["total"]
+    assert result["lost_on_bus"] == t["published"] - t["received"] >= 0
+    assert t["written"] > 0.5 * t["published"]
+    h = result["hand_node"]
+    assert h["cycles"] > 1000 and h["commands_received"] > 0

@@ -1,0 +1,122 @@
+"""Load: the bus and the recorder at 10x the nominal session rates, with a 1 kHz hand node.
+
+Usage: ``.venv/bin/python benchmarks/load_10x.py [--seconds 60] [--scale 10] [--json]``
+
+Three processes on loopback: ``exograsp record`` (listening), ``exograsp node hand --driver
+sim`` and this one, which publishes the session's topic mix (``recordings.traffic``) at
+``scale`` times its rates (1x = 1,710 messages/s; the hand commands then arrive at
+``scale`` x 100 Hz at the hand node too). Reports what was published, what the recorder
+received, wrote and dropped (per the file's own ``exograsp.recorder_stats`` record), the
+messages lost on the bus (published - received), and the hand loop's overruns and shed
+commands. Timings on a shared machine vary: say the load when quoting them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from hardware.clock import WallClock
+from recordings.mcap_writer import RECORDER_STATS_METADATA
+from recordings.reader import Recording
+from recordings.traffic import SessionTraffic, run_traffic
+from teleop.bus import BusConfig, ZenohBus, topics
+
+HAND_NODE_TOPICS = (topics.HAND_JOINT_STATES, topics.HAND_CHANNEL_STATES, topics.OBJECT_POSE, topics.WRIST_POSE)
+
+
+def _free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _start(argv: list[str], ready: str) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-m", "exograsp", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    line = proc.stdout.readline()
+    if ready not in line:
+        proc.kill()
+        raise RuntimeError(f"{argv[0]} did not start: {line!r} {proc.stderr.read()[-2000:]}")
+    return proc
+
+
+def _stop(proc: subprocess.Popen) -> tuple[int, str]:
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    return proc.returncode, out
+
+
+def run_load(seconds: float, scale: float, out_dir: Path) -> dict:
+    endpoint = _free_endpoint()
+    recorder = _start(["record", "--out", str(out_dir), "--session-id", "load", "--listen", endpoint,
+                       "--flush-period", "0.25"], "recording to")
+    hand = _start(["node", "hand", "--driver", "sim", "--connect", endpoint, "--listen", "tcp/127.0.0.1:0"], '"ready"')
+    try:
+        with ZenohBus(BusConfig(connect=(endpoint,))) as bus:
+            traffic = SessionTraffic(bus, WallClock(), rate_scale=scale)
+            time.sleep(1.0)  # links up
+            t0 = time.monotonic()
+            run_traffic(traffic, seconds)
+            elapsed_s = time.monotonic() - t0
+            time.sleep(0.5)
+        hand_rc, hand_out = _stop(hand)
+        rec_rc, _ = _stop(recorder)
+    finally:
+        for p in (hand, recorder):
+            if p.poll() is None:
+                p.kill()
+    node = json.loads(hand_out.strip().splitlines()[-1])
+    with Recording(out_dir / "load.mcap") as rec:
+        stats = rec.metadata_values(RECORDER_STATS_METADATA)
+    # the hand node publishes its own states and poses too: the bus loss counts the others
+    published = {k: n for k, n in traffic.published.items() if k not in HAND_NODE_TOPICS}
+    per_topic = {k: {"published": n, **{f: stats.get(k, {}).get(f, 0) for f in ("received", "written", "dropped",
+                                                                                  "rejected")}}
+                 for k, n in published.items()}
+    total = {f: sum(t[f] for t in per_topic.values()) for f in ("published", "received", "written", "dropped",
+                                                                 "rejected")}
+    rate = node["rate"]
+    return {
+        "seconds": round(elapsed_s, 2), "scale": scale, "messages_per_s": round(sum(traffic.published.values()) / elapsed_s),
+        "nominal_messages_per_s": round(scale * 1710),
+        "total": total, "lost_on_bus": total["published"] - total["received"],
+        "hand_node": {"cycles": rate["cycles"], "overruns": rate["overruns"],
+                      "overrun_fraction": rate["overruns"] / max(rate["cycles"], 1),
+                      "max_period_s": rate["max_period_s"], "commands_received": node["counters"]["commands_received"],
+                      "commands_shed": node["counters"]["commands_shed"]},
+        "exit_codes": {"hand": hand_rc, "record": rec_rc}, "per_topic": per_topic,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="traffic duration (default 60)")
+    parser.add_argument("--scale", type=float, default=10.0, help="multiple of the session rates (default 10)")
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        result = run_load(args.seconds, args.scale, Path(d))
+    if args.json:
+        print(json.dumps(result))
+        return
+    t, h = result["total"], result["hand_node"]
+    print(f"{result['seconds']} s at {result['scale']}x: {result['messages_per_s']}/s published (nominal "
+          f"{result['nominal_messages_per_s']}/s); topics the hand node does not publish: {t['published']} published, "
+          f"{t['received']} received by the recorder, {t['written']} written, {t['dropped']} dropped, "
+          f"{result['lost_on_bus']} lost on the bus")
+    print(f"hand node: {h['cycles']} cycles, {h['overruns']} overruns ({100 * h['overrun_fraction']:.2f} %), "
+          f"max period {h['max_period_s'] * 1000:.1f} ms, commands {h['commands_received']} received / "
+          f"{h['commands_shed']} shed")
+
+
+if __name__ == "__main__":
+    main()
