@@ -119,3 +119,22 @@ def test_a_20_khz_command_flood_is_shed_and_costs_the_hand_loop_no_deadline():
     frac = {name: s["rate"]["overruns"] / s["rate"]["cycles"] for name, s in (("quiet", quiet), ("flood", flood))}
     assert frac["flood"] <= frac["quiet"] + 0.05, frac
     assert flood["cpu_s"] - quiet["cpu_s"] < 0.4 * 2.5, (flood["cpu_s"], quiet["cpu_s"])
+
+
+def test_a_1000_nm_exo_command_is_clipped_to_the_actuator_limit_and_counted_at_the_node():
+    """Whatever the source (no passivity port here): the driver's limit, counted in torques_clipped."""
+    from hardware import uhex
+    from hardware.registry import exo_driver_class
+    from teleop.nodes import ExoNode
+
+    clock, bus = SimClock(), LocalBus()
+    node = ExoNode(exo_driver_class("sim")(), bus, clock)
+    for _ in range(20):
+        send(bus, topics.EXO_MOTOR_COMMANDS, uhex.ACTUATOR_FULL_NAMES, effort=[1000.0, -1000.0, 1000.0, 0.0, 1000.0])
+        node.step()
+        clock.advance_s(node.period_s)
+    c = node.counters()
+    assert c["torques_clipped"] == 20 and c["commands_received"] == 20
+    limit = np.abs(node.last_torque_nm).max()
+    assert 0 < limit < 1.0 and node.last_torque_nm[3] == 0.0
+    np.testing.assert_allclose(node.last_torque_nm, [limit, -limit, limit, 0.0, limit])
