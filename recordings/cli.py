@@ -68,7 +68,8 @@ def register(subparsers) -> None:
         "currents, operator joints, object, label. Writes DIR/demonstrations.parquet and DIR/DATASET.md.",
     )
     p.add_argument("sessions", nargs="+", type=Path, metavar="SESSION", help="recording files or folders of them")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR",
+                   help="folder for the demonstration set: demonstrations.parquet and its card DATASET.md")
     p.add_argument("--label", default=None, help="only episodes with this Feix label")
     p.add_argument("--outcome", default=None, help="only episodes with this outcome (e.g. success)")
     p.add_argument("--max-age", type=float, default=0.1, metavar="S",
@@ -147,7 +148,7 @@ def _record(args: argparse.Namespace) -> int:
 
     from recordings.errors import RecordingError
     from recordings.recorder import Recorder, RecorderConfig, new_session_id
-    from teleop.bus import ZenohBus, bus_config_from_args
+    from teleop.bus import ZenohBus, bus_config_from_args, codec, topics
     from teleop.bus.handshake import Announcer
 
     from recordings.labels import check_seconds, check_session_id
@@ -168,8 +169,12 @@ def _record(args: argparse.Namespace) -> int:
     with ZenohBus(bus_config_from_args(args, identity="recorder")) as bus:
         recorder = Recorder(bus, path, metadata, urdf=args.urdf, session_id=session_id,
                             config=config, force=args.force)
-        # subscribed: say so on the bus (with what reached us) until a session acknowledges it
-        announcer = Announcer(bus, "recorder", lambda: {"seen": {k: c.received for k, c in recorder.stats().items()}})
+        # subscribed: say so on the bus until a session acknowledges it, with the nodes whose
+        # READY reached us (their data reaches us too: the session starts them only then)
+        heard: set[str] = set()
+        bus.subscribe(topics.READY, lambda key, payload: heard.add(str(codec.json_from_payload(payload).get("node"))))
+        announcer = Announcer(bus, "recorder", lambda: {"heard": sorted(heard),
+                                                        "seen": {k: c.received for k, c in recorder.stats().items()}})
         print(f"recording to {path} (Ctrl-C to stop)", flush=True)
         t0 = time.monotonic()
         with tqdm(total=args.duration, unit="s", desc="record", disable=True if args.duration is None else None) as bar:
@@ -230,6 +235,12 @@ def _shown(text: str, max_len: int = 60) -> str:
     return safe if len(safe) <= max_len else safe[: max_len - 1] + "…"
 
 
+def _one_line(value) -> str:
+    """A metadata value on one line: a multi-line text (the session spec) as its size."""
+    text = str(value)
+    return f"<{text.count(chr(10)) + 1} lines>" if "\n" in text else text
+
+
 def _fmt_episode(ep, start_ns: int) -> str:
     stop = "open" if ep.stop_ns is None else f"{(ep.stop_ns - start_ns) * 1e-9:8.3f}"
     flags = (" DISCARDED(" + ep.discard_reason + ")" if ep.discarded else "") + (
@@ -285,7 +296,7 @@ def _info(args: argparse.Namespace) -> int:
         print("metadata:")
         for name, values in rec.metadata().items():
             if name not in (RECORDER_STATS_METADATA, GAPS_METADATA):
-                print(f"  [{_shown(name)}] " + ", ".join(f"{_shown(k)}={_shown(v)}" for k, v in values.items()))
+                print(f"  [{_shown(name)}] " + ", ".join(f"{_shown(k)}={_shown(_one_line(v))}" for k, v in values.items()))
         for topic, what in rec.foreign_channels.items():
             print(f"  {_shown(topic):<34} skipped: {what} is not ROS 2 CDR")
         print(f"data: {rec.verify()} messages, every chunk's CRC checked")

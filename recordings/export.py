@@ -21,6 +21,8 @@ from recordings.errors import RecordingError
 from recordings.labels import canonical_label, check_outcome, check_seconds, label_key
 from recordings.mcap_writer import ensure_new_output
 from recordings.reader import Recording, is_sidecar
+from teleop.bus import codec, topics
+from tqdm import tqdm
 
 log = logging.getLogger(__name__)
 
@@ -70,8 +72,6 @@ class ExportFilter:
 
 def rows_of(rec: Recording, flt: ExportFilter = ExportFilter()) -> tuple[list[dict], dict[str, list[str]]]:
     """The rows of one recording and the joint names of each list column."""
-    from teleop.bus import codec, topics
-
     for needed in (topics.HAND_JOINT_STATES, topics.HAND_CHANNEL_STATES):
         if needed not in rec.channels:
             raise RecordingError(f"{rec.path}: cannot export: topic {needed} was not recorded")
@@ -178,7 +178,6 @@ def export(
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
-    from tqdm import tqdm
 
     files = list(iter_recording_files(sessions))
     if not files:
