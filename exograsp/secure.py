@@ -48,18 +48,21 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 USERS_FILE = "users.txt"
 
 #: Keys each identity may publish (put) on the bus.
+#: (READY: every node's start-up report; CONTROL: the acknowledgement that starts the nodes,
+#: which only teleop may give in a secured deployment.)
 PUBLISHES: dict[str, tuple[str, ...]] = {
     "teleop": (topics.HAND_COMMANDS, topics.EXO_MOTOR_COMMANDS, topics.FEEDBACK, topics.RENDERING,
-               topics.STATUS, topics.EVENTS),
-    "hand": (topics.HAND_JOINT_STATES, topics.HAND_CHANNEL_STATES, topics.OBJECT_POSE, topics.WRIST_POSE),
-    "exo": (topics.EXO_JOINT_STATES, topics.EXO_MOTOR_STATES, topics.PASSIVITY, topics.EVENTS),
-    "recorder": (topics.EVENTS,),
+               topics.STATUS, topics.EVENTS, topics.CONTROL, topics.READY),
+    "hand": (topics.HAND_JOINT_STATES, topics.HAND_CHANNEL_STATES, topics.OBJECT_POSE, topics.WRIST_POSE,
+             topics.READY),
+    "exo": (topics.EXO_JOINT_STATES, topics.EXO_MOTOR_STATES, topics.PASSIVITY, topics.EVENTS, topics.READY),
+    "recorder": (topics.EVENTS, topics.READY),
     "monitor": (),
 }
 #: Keys each client identity receives (put delivered to it); recorder and monitor get all.
 RECEIVES: dict[str, tuple[str, ...]] = {
-    "hand": (topics.HAND_COMMANDS,),
-    "exo": (topics.EXO_MOTOR_COMMANDS,),
+    "hand": (topics.HAND_COMMANDS, topics.CONTROL),
+    "exo": (topics.EXO_MOTOR_COMMANDS, topics.CONTROL),
     "recorder": ("exograsp/**",),
     "monitor": ("exograsp/**",),
 }

@@ -7,6 +7,7 @@ import socket
 import stat
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -130,6 +131,13 @@ def test_only_the_teleop_identity_moves_the_hand_and_the_exo(tmp_path):
     router = _session(str(tmp_path / "teleop.json5"))  # the teleop identity: the deployment's router
     nodes = []
     sessions = [router]
+    acking = threading.Event()
+
+    def ack() -> None:  # the nodes start once acknowledged on CONTROL: only teleop may
+        while not acking.wait(0.1):
+            router.put(topics.CONTROL, codec.json_payload({"ack": ["hand", "exo"]}))
+
+    threading.Thread(target=ack, daemon=True).start()
     try:
         nodes.append(_start("hand", "--driver", "sim", "--secure", str(tmp_path)))
         nodes.append(_start("exo", "--driver", "sim", "--no-passivity", "--secure", str(tmp_path)))
@@ -182,6 +190,7 @@ def test_only_the_teleop_identity_moves_the_hand_and_the_exo(tmp_path):
         assert any(abs(e) > 0.01 for m in seen[topics.EXO_MOTOR_STATES][-100:] for e in m.effort)
         hand, exo = (_stop(p) for p in nodes)
     finally:
+        acking.set()
         for p in nodes:
             if p.poll() is None:
                 p.kill()
