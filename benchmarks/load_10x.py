@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -28,7 +29,7 @@ from hardware.clock import WallClock
 from recordings.mcap_writer import RECORDER_STATS_METADATA
 from recordings.reader import Recording
 from recordings.traffic import SessionTraffic, run_traffic
-from teleop.bus import BusConfig, ZenohBus, topics
+from teleop.bus import BusConfig, ZenohBus, codec, topics
 
 HAND_NODE_TOPICS = (topics.HAND_JOINT_STATES, topics.HAND_CHANNEL_STATES, topics.OBJECT_POSE, topics.WRIST_POSE)
 
@@ -39,9 +40,17 @@ def _free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def _start(argv: list[str], ready: str) -> subprocess.Popen:
+def _start(argv: list[str], ready: str, bus=None, ack: str = "") -> subprocess.Popen:
+    """Start ``exograsp ARGV`` and wait for its ``ready`` line; a node is acknowledged on
+    CONTROL (as ``exograsp session`` does) through ``bus``."""
     proc = subprocess.Popen([sys.executable, "-m", "exograsp", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    if bus is not None:
+        pub = bus.publisher(topics.CONTROL)
+        for _ in range(600):
+            pub.put(codec.json_payload({"ack": [ack]}))
+            if select.select([proc.stdout], [], [], 0.1)[0]:
+                break
     line = proc.stdout.readline()
     if ready not in line:
         proc.kill()
@@ -59,9 +68,11 @@ def run_load(seconds: float, scale: float, out_dir: Path) -> dict:
     endpoint = _free_endpoint()
     recorder = _start(["record", "--out", str(out_dir), "--session-id", "load", "--listen", endpoint,
                        "--flush-period", "0.25"], "recording to")
-    hand = _start(["node", "hand", "--driver", "sim", "--connect", endpoint, "--listen", "tcp/127.0.0.1:0"], '"ready"')
+    bus = ZenohBus(BusConfig(connect=(endpoint,)))
+    hand = _start(["node", "hand", "--driver", "sim", "--connect", endpoint, "--listen", "tcp/127.0.0.1:0"], '"ready"',
+                  bus, "hand")
     try:
-        with ZenohBus(BusConfig(connect=(endpoint,))) as bus:
+        with bus:
             traffic = SessionTraffic(bus, WallClock(), rate_scale=scale)
             time.sleep(1.0)  # links up
             t0 = time.monotonic()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -69,12 +70,17 @@ def _hand_node_under(flood_hz: float, duration_s: float = 2.5) -> tuple[dict, in
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     sent = 0
     try:
-        assert '"ready"' in proc.stdout.readline()
         conf = zenoh.Config()
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
         payload = codec.encode(codec.JOINT_STATE, codec.joint_state(svh.CHANNEL_FULL_NAMES, position=[0.3] * 9))
         with zenoh.open(conf) as session:
+            ack = codec.json_payload({"ack": ["hand"]})  # the node's loop starts once acknowledged
+            for _ in range(600):
+                session.put(topics.CONTROL, ack)
+                if select.select([proc.stdout], [], [], 0.1)[0]:
+                    break
+            assert '"ready"' in proc.stdout.readline()
             pub = session.declare_publisher(topics.HAND_COMMANDS)
             time.sleep(0.5)
             t0 = time.monotonic()
