@@ -10,6 +10,7 @@ grid filter (one averaged point per occupied ``voxel_m`` cube), as in the paper 
 from __future__ import annotations
 
 import logging
+import tokenize
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -182,7 +183,7 @@ def read_npy_points(path) -> np.ndarray:
     path = Path(path)
     try:
         arr = np.load(path, allow_pickle=False, mmap_mode="r")
-    except (OSError, ValueError, EOFError) as exc:
+    except (OSError, ValueError, EOFError, SyntaxError, TypeError, tokenize.TokenError) as exc:  # a damaged header
         raise PointCloudError(f"{path}: cannot read it as a .npy array: {exc or type(exc).__name__}") from None
     if arr.ndim != 2 or arr.shape[1] != 3 or arr.dtype.kind not in "fiu":
         raise PointCloudError(f"{path}: expected an (N, 3) array of numbers, got shape {arr.shape} {arr.dtype}")
