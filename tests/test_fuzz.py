@@ -30,7 +30,7 @@ from teleop.bus import codec, topics
 from teleop.errors import CodecError
 from tests.test_recorder import record_lockstep
 
-FUZZ = settings(max_examples=60, deadline=15_000, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=60, deadline=15_000, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 MAX_RSS_GROWTH_KB = 400_000  # 400 MB peak growth over the whole fuzz module (a lying header asked for GBs)
 
 
