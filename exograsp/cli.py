@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "recordings.cli",
     "sim_backend.cli",
     "learning.cli",
+    "exograsp.secure",
 )
 
 

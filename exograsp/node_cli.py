@@ -20,6 +20,7 @@ import logging
 import signal
 import sys
 import threading
+from dataclasses import replace
 
 from exograsp.devices_cli import CAN_SHORTHANDS, add_can_arguments
 from exograsp.spec import NODE_NAMES
@@ -51,13 +52,16 @@ def register(subparsers) -> None:
         sp = kinds.add_parser(name, help=NODE_HELP[name],
                               description=f"Run {NODE_HELP[name]} (topics: docs/bus.md; settings: docs/spec.md).")
         add_spec_arguments(sp, "--spec")
-        sp.add_argument("--duration", type=float, default=None, metavar="S",
+        sp.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
                         help="stop after S seconds (default: run until SIGINT/SIGTERM)")
-        g = sp.add_argument_group("bus (shorthands for --set bus.connect/bus.listen)")
+        g = sp.add_argument_group("bus (shorthands for --set bus.connect/bus.listen/bus.secure)")
         g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                        help="connect to a peer or router, e.g. tcp/192.168.1.10:7447 (repeatable)")
         g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                        help="listen for peers, e.g. tcp/0.0.0.0:7447 (repeatable)")
+        g.add_argument("--secure", default=None, metavar="DIR",
+                       help=f"a secured deployment ('exograsp secure init DIR'): use DIR/{name}.json5 "
+                            "(docs/deployment.md)")
         g = sp.add_argument_group("shorthands (each is one --set)")
         g.add_argument("--rate-hz", type=float, default=None, help=f"{name}.rate_hz")
         if name != "teleop":
@@ -80,6 +84,17 @@ def register(subparsers) -> None:
         sp.set_defaults(func=run_node)
 
 
+def positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (value > 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text}")
+    return value
+
+
 def _driver_names(kind: str) -> list[str]:
     from hardware.registry import exo_driver_names, hand_driver_names
 
@@ -97,8 +112,8 @@ def node_sets(args) -> list[str]:
 
 
 def bus_sets(args) -> list[str]:
-    """``--connect``/``--listen`` as ``--set bus.connect=[...]`` items (none when not given)."""
-    return [f"bus.{k}={json.dumps(v)}" for k in ("connect", "listen") if (v := getattr(args, k, None))]
+    """``--connect``/``--listen``/``--secure`` as ``--set bus.connect=[...]`` items (none when not given)."""
+    return [f"bus.{k}={json.dumps(v)}" for k in ("connect", "listen", "secure") if (v := getattr(args, k, None))]
 
 
 def low_level_gil_switch(interval_s: float = 2e-4) -> None:
@@ -139,7 +154,7 @@ def _serve(name: str, spec, duration_s: float | None) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with ZenohBus(spec.bus) as bus:
+        with ZenohBus(replace(spec.bus, identity=name)) as bus:  # identity: the --secure file
             built = build_nodes(spec, bus, clock, only=(name,))
             node = built.nodes[name]
             configs = built.configs()[name]
