@@ -1,80 +1,50 @@
-"""Time-domain passivity observer and controller on the exoskeleton's actuator ports.
+"""Model-free time-domain passivity observer and controller (PO/PC) on the actuator ports.
 
-Hannaford & Ryu 2002, Ryu, Kwon & Hannaford 2004; one one-port per actuator, impedance
-causality (velocity in, torque out).
+Methods, with the literature's names:
 
-Sign convention. ``tau`` is the torque the actuator applies to the operator and ``v`` the
-actuator velocity, both positive in flexion. Everything behind the actuator (force
-reflection, delays, the remote hand and its environment) is the one-port network; the
-port force in Hannaford's notation is its reaction ``f = -tau``, so the power flowing
-*into* the network is ``f v = -tau v`` and the network is passive while the observed
-energy stays non-negative::
+- **Passivity observer (PO)** and **passivity controller (PC)**, Hannaford & Ryu 2002
+  ("Time-domain passivity control of haptic interfaces", IEEE T-RA 18(1)): the observer sums
+  the energy flowing into the network, the controller is a variable damper
+  ``alpha = -E / (dT v^2)`` that dissipates what the network generated. Neither needs a model
+  of the device, the operator or the remote environment.
+- **Energy-bounded command** (force reduction, as in the energy-bounding idea of Kim & Ryu
+  2004, "Energy bounding algorithm based on passivity theorem for stable haptic interaction
+  control"): where the command would let the port deliver more energy than it has stored,
+  it is scaled down to what is stored; a zero torque is lossless, so this needs no model.
+- **Bounded energy credit** (our remedy for the PO's known "energy credit delays action"
+  problem, which Ryu, Preusche, Hannaford & Hirzinger 2005, "Time domain passivity control
+  with reference energy following", IEEE T-CST 13(5), addresses with a reference energy): the
+  energy the port may spend later is capped at ``credit_limit_j``, so dissipation earlier in a
+  session cannot fund a long active phase before the controller acts.
+- **Bursts of damping** (Ryu et al. 2005's other concern): the damper only repairs a deficit,
+  spread over ``repair_steps`` steps and capped at ``max_damping_nm_s_rad``.
+- The two-port, time-delay version for the exo <-> hand channel is ``teleop.passivity_twoport``.
 
-    E(n) = dt * sum_{k <= n} f(k) v(k) = -dt * sum_{k <= n} tau(k) v(k)      [J]
+Sign convention. ``tau`` is the torque the actuator applies to the operator and ``q`` the
+actuator angle, both positive in flexion; everything behind the actuator is the network, which
+absorbs ``-tau dq``. The actuator holds a torque over each step (zero-order hold), so from the
+encoder positions the observer is *exact*, no model and no velocity estimate involved::
 
-Controller, each step and each port, with ``tau1`` the commanded torque (clipped to the
-actuator limit)::
+    e(n)  = -tau_held * (q(n) - q(n-1))          energy into the network over the last step [J]
+    E_in += max(e, 0),  E_out += max(-e, 0),  E = E_in - E_out    (the port energy, >= 0: passive)
 
-    E_obs = E(n-1) - dt * tau1 * v
-    alpha = min(-E_obs / (dt * v^2), alpha_max)   if E_obs < 0 and v^2 > v_gate^2, else 0
-    tau   = clip(tau1 - alpha * v, -tau_max, +tau_max)                (a damper, N m s/rad)
-    E(n)  = E(n-1) - dt * tau * v                                     (applied torque)
+``tau_held`` is what the actuator really applied (``applied``), so a clipped, zeroed (stale
+command, refused input, e-stop) or restarted output is booked as it was. The controller
+decides the next torque with the budget ``W`` (``E``, its credit capped; the two-port gives
+its own) and the only model-free estimate of the coming step, ``v = (q(n) - q(n-1)) / dt``::
 
-so the dissipated energy ``alpha v^2 dt`` is added back and ``E(n) = 0`` after a step
-that needed damping, unless the actuator saturated or ``alpha_max`` capped the damping
-(``saturated`` / ``capped`` are set for that port and the deficit is carried to the next
-steps, as it is below the velocity gate: no division by a tiny ``v``).
+    tau1 = clip(f, +-tau_max)
+    s    = 1 if tau1 v <= 0 or dt tau1 v <= W, else clip(W / (dt tau1 v), 0, 1)  (energy-bounded)
+    W'   = W - dt s tau1 v
+    alpha = min(-W' / (repair_steps dt v^2), alpha_max)   if W' < 0 and |v| > v_gate, else 0
+    tau  = clip(s tau1 - alpha v, +-tau_max)
 
-Force reduction (``force_reduction``, default on; after Ryu, Kim & Hannaford's energy
-bounding and PC with force reduction). The capped damper alone cannot always restore
-``E >= 0``: in a stiff, delayed contact the command keeps pushing along ``v`` and
-``alpha_max v^2 dt`` per step is less than it injects (-0.1 J at session level, 3x gain,
-30 ms delay). A zero torque makes the port lossless, so the controller then scales the
-command ``tau1`` itself::
-
-    tau(s) = clip(s * tau1 - alpha * v, -tau_max, +tau_max),   s in [0, 1]
-
-with ``s`` the largest value (on the grid ``S_GRID``) whose *predicted* energy after the
-step stays above the floor ``E_f`` (``energy_floor_j``)::
-
-    E - dt * tau(s) * v_next(s) >= E_f,   v_next(s) = 2 v(n) - v(n-1) + (tau(s) - tau(n-1)) / M
-
-(``E``: the energy before this step, after the held observer's correction; ``tau(s)``
-clipped as it will be applied) and, if no ``s`` reaches it, the ``s`` that predicts the most energy (``s = 0`` leaves only
-the damper). ``M`` is the port's discrete mass, the same value as the damping cap
-(``max_damping_nm_s_rad``, see ``damping_cap_nm_s_rad``). Why the prediction needs the
-model: the held observer later books the step as ``-dt tau(n) v(n+1)``, not
-``-dt tau(n) v(n)``, and on a light port a torque change ``dtau`` moves ``v`` by
-``dtau / M`` within the step. A law deciding with ``v(n)`` alone (cut the command when
-``tau1 v(n) > 0``) switches the wall force on and off at the Nyquist rate, each switch
-reverses ``v`` and the port delivers ~0.5 J on the test plant (measured). With the model
-the port energy stays within ~0.1 mJ of the floor there.
-
-The floor trades strict passivity for rendering: ``E_f = 0`` is strictly passive, but on a
-light port every step change of a held torque costs about ``dt dtau^2 / M`` of energy, so
-with no energy stored the controller only lets the wall force rise slowly and a stiff wall
-feels soft; the default ``E_f = -0.1 mJ`` (a tenth of the -1 mJ acceptance bound) is a
-bounded allowance that lets the wall render (test plant: the finger rests at the wall).
-The observer is untouched: ``E`` stays the measured port energy (tested against the
-plant's work), ``reduced`` / ``force_scale`` report where and how much the command was cut.
-
-Observers (``PassivityConfig.observer``):
-
-- ``"sampled"``: the formula above as published, pairing the new torque with the
-  current velocity sample.
-- ``"held"`` (default): the torque is held over the step and ``v(n)`` is the backward
-  difference ``(q(n) - q(n-1)) / dt`` of the encoder, so the energy really exchanged over
-  the last step is ``-dt * tau(n-1) * v(n)``. Each step first replaces the previous
-  step's estimate ``-dt tau(n-1) v(n-1)`` by that measured value, then runs the same
-  controller. ``E`` is then the exact port energy up to the last sample plus the
-  estimate of the step being commanded. In a stiff contact with a few ms of delay the
-  sampled observer is fooled by its one-sample mismatch (its ``E`` stays >= 0 while the
-  port really gains energy and a limit cycle persists; see ``tests/test_passivity.py``).
-
-``alpha_max`` matters as much: a damper ``alpha v(n)`` acting on an inertia ``I`` over the
-next step is itself unstable above ``2 M`` with ``M = I / dt``; above that it chatters at the Nyquist rate and
-pumps energy the observer cannot see in time. ``damping_cap_nm_s_rad`` gives ``M`` for a
-linkage port, ``1 / sum_k j_k^2 dt / I_k``; use it (or less) as ``alpha_max``.
+Guarantee and its limit: the observer is exact at every sample, and the controller never lets
+the *predicted* step take ``W`` below zero, so the true port energy is bounded below by the
+prediction error of one step, ``dt tau(n) (v(n+1) - v(n))``; the next steps see that deficit
+and stop delivering until it is repaired (by the damper or by the operator pressing on). The
+prediction error is what the robustness sweep in ``tests/test_passivity_sweep.py`` measures
+(plant inertia and wall stiffness 0.25-4x, 0-100 ms delay, 0-20 % loss).
 """
 
 from __future__ import annotations
@@ -89,66 +59,45 @@ from teleop.calibration import read_toml_table
 from teleop.errors import TeleopConfigError
 
 
-OBSERVERS = ("held", "sampled")
-#: force-reduction factors tried, 0 (no command, only the damper) to 1 (the full command), (33,)
-S_GRID = np.linspace(0.0, 1.0, 33)
-
-
 @dataclass(frozen=True)
 class PassivityConfig:
-    """Passivity controller settings.
+    """Passivity controller settings (every default is model-free).
 
-    - ``velocity_gate_rad_s``: damping acts only while ``|v|`` exceeds it (default
-      1e-3 rad/s, above the noise of a differentiated 1 kHz encoder angle).
-    - ``torque_limit_nm``: actuator saturation, a scalar or one value per port (default
-      0.4 N m, the default of ``hardware.uhex_kinematics.UHexConfig.actuator_limit_nm``).
-    - ``max_damping_nm_s_rad``: cap ``alpha_max`` on the damping, scalar or per port
-      (default 0.01 N m s/rad, conservative: ``M`` of a 1e-5 kg m² port at 1 kHz; too
-      high a cap makes the damper chatter, too low only weakens it). Set it from the
-      device with ``damping_cap_nm_s_rad``.
-    - ``observer``: ``"held"`` (default) or ``"sampled"``, see the module docstring.
-    - ``force_reduction``: scale the command down when the capped damper cannot keep the
-      predicted energy ``>= energy_floor_j`` (default True; see the module docstring).
-      ``False``: the published damper-only controller. Uses ``max_damping_nm_s_rad`` as
-      the port's discrete mass ``M``, so set that from the device.
-    - ``energy_floor_j``: the energy force reduction keeps the port above (default
-      -1e-4 J: a bounded allowance, a tenth of the -1 mJ acceptance bound, that lets a
-      stiff wall render; 0 = strictly passive; > 0 = a reserve the port never gives back;
-      must be >= -1e-3 J).
-    - ``enabled``: ``False`` leaves the torques untouched (apart from the actuator
-      limit) but still observes the energy.
+    - ``torque_limit_nm``: actuator limit, scalar or per port (0.4 N m, the default of
+      ``hardware.uhex_kinematics.UHexConfig.actuator_limit_nm``).
+    - ``credit_limit_j``: the largest energy a port may store for later output (5 mJ; ``inf``:
+      Hannaford & Ryu's unbounded PO).
+    - ``port_mass_nm_s_rad``: an optional model, the port's discrete mass ``M = I / dt``
+      (``damping_cap_nm_s_rad``), scalar or per port (``inf``: none, the default). It can
+      only make the controller more cautious: the identified ``1 / M`` is never taken
+      below ``1 / port_mass``.
+    - ``initial_mass_nm_s_rad``: ``M`` assumed until the port's response is identified
+      (0.005 N m s/rad, lighter than any U-HEx port: cautious).
+    - ``velocity_gate_rad_s``: no damping below this speed (1e-3 rad/s).
+    - ``enabled``: ``False`` leaves the command untouched (apart from the actuator limit)
+      but still observes the energy.
     """
 
-    velocity_gate_rad_s: float = 1e-3
     torque_limit_nm: float | tuple[float, ...] = 0.4
-    max_damping_nm_s_rad: float | tuple[float, ...] = 0.01
-    observer: str = "held"
-    force_reduction: bool = True
-    energy_floor_j: float = -1e-4
+    credit_limit_j: float = 5e-3
+    port_mass_nm_s_rad: float | tuple[float, ...] = math.inf
+    initial_mass_nm_s_rad: float = 5e-3
+    velocity_gate_rad_s: float = 1e-3
     enabled: bool = True
 
     def __post_init__(self) -> None:
+        for name in ("torque_limit_nm", "port_mass_nm_s_rad", "initial_mass_nm_s_rad"):
+            values = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
+            if values.ndim != 1 or np.any(~(values > 0)):
+                raise TeleopConfigError(
+                    f"PassivityConfig.{name}: expected values > 0 (scalar or per port), got {getattr(self, name)!r}"
+                )
+        if not self.credit_limit_j >= 0:
+            raise TeleopConfigError(f"PassivityConfig.credit_limit_j: expected >= 0 J, got {self.credit_limit_j!r}")
         if not (math.isfinite(self.velocity_gate_rad_s) and self.velocity_gate_rad_s > 0):
             raise TeleopConfigError(
                 f"PassivityConfig.velocity_gate_rad_s: expected a finite value > 0, got {self.velocity_gate_rad_s!r}"
             )
-        limits = np.atleast_1d(np.asarray(self.torque_limit_nm, dtype=float))
-        if limits.ndim != 1 or np.any(~(limits > 0)):
-            raise TeleopConfigError(
-                f"PassivityConfig.torque_limit_nm: expected positive values (scalar or per port), got {self.torque_limit_nm!r}"
-            )
-        caps = np.atleast_1d(np.asarray(self.max_damping_nm_s_rad, dtype=float))
-        if caps.ndim != 1 or np.any(~(caps > 0)):
-            raise TeleopConfigError(
-                f"PassivityConfig.max_damping_nm_s_rad: expected values > 0 (inf for no cap), got {self.max_damping_nm_s_rad!r}"
-            )
-        if not (math.isfinite(self.energy_floor_j) and self.energy_floor_j >= -1e-3):
-            raise TeleopConfigError(
-                f"PassivityConfig.energy_floor_j: expected a finite value >= -1e-3 J (lower gives up the "
-                f"-1 mJ bound), got {self.energy_floor_j!r}"
-            )
-        if self.observer not in OBSERVERS:
-            raise TeleopConfigError(f"PassivityConfig.observer: expected one of {OBSERVERS}, got {self.observer!r}")
 
     @classmethod
     def from_dict(cls, data: dict) -> "PassivityConfig":
@@ -160,43 +109,135 @@ class PassivityConfig:
         return cls.from_dict(read_toml_table(path, "passivity", "passivity"))
 
 
-class PassivityController:
-    """Passivity observer + controller on ``n_ports`` actuator ports (see module docstring).
+class PortObserver:
+    """The exact passivity observer of ``n_ports`` zero-order-hold actuator ports.
 
-    Attributes after each ``filter`` call, all ``(n_ports,)``: ``energy_j`` observed
-    energy [J], ``alpha`` damping applied [N m s/rad], ``saturated`` (bool) whether the
-    actuator limit cut the command or the damping, ``capped`` (bool) whether
-    ``max_damping_nm_s_rad`` limited ``alpha``, ``reduced`` (bool) whether force
-    reduction scaled the command, ``force_scale`` its factor ``s`` in [0, 1],
-    ``velocity_rad_s`` the last port velocity; ``dissipated_j`` accumulates the energy the
-    damping and the force reduction removed (estimated with the sampled velocity).
+    ``observe(q_rad)`` books the step that ended at this sample with the torque really held
+    over it (``applied``); ``(n_ports,)`` attributes: ``energy_in_j``, ``energy_out_j``,
+    ``energy_j = energy_in_j - energy_out_j``, ``velocity_rad_s`` (backward difference), and
+    ``step_in_j`` the energy into the network over the last step. A non-finite position is
+    refused (``TeleopConfigError``) and changes nothing: the pending step is booked with the
+    next valid position (exact when the held torque is zero over the gap, as the exo node makes it).
+    """
+
+    def __init__(self, n_ports: int) -> None:
+        if int(n_ports) < 1:
+            raise TeleopConfigError(f"passivity: n_ports must be >= 1, got {n_ports!r}")
+        self.n_ports = int(n_ports)
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart: zero energies, no held torque, no previous position."""
+        n = self.n_ports
+        self.energy_in_j, self.energy_out_j, self.step_in_j = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.velocity_rad_s = np.zeros(n)
+        self.tau_held_nm = np.zeros(n)
+        self._q_last: np.ndarray | None = None
+
+    @property
+    def energy_j(self) -> np.ndarray:
+        return self.energy_in_j - self.energy_out_j
+
+    def vector(self, x, what: str) -> np.ndarray:
+        arr = np.asarray(x, dtype=float).reshape(-1)
+        if arr.shape != (self.n_ports,) or not np.all(np.isfinite(arr)):
+            raise TeleopConfigError(f"passivity: {what} must be {self.n_ports} finite numbers, got {x!r}")
+        return arr
+
+    def observe(self, q_rad, dt_s: float) -> np.ndarray:
+        """Book the last step; returns the step's energy into the network (n_ports,) [J]."""
+        q = self.vector(q_rad, "q [rad]")
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise TeleopConfigError(f"passivity: dt_s must be finite and > 0, got {dt_s!r}")
+        dq = np.zeros(self.n_ports) if self._q_last is None else q - self._q_last
+        e = -self.tau_held_nm * dq
+        self.energy_in_j += np.maximum(e, 0.0)
+        self.energy_out_j += np.maximum(-e, 0.0)
+        self.step_in_j = e
+        self.velocity_rad_s = dq / dt_s
+        self._q_last = q
+        return e
+
+    def applied(self, tau_nm) -> None:
+        """The torque the actuator really applies from now until the next sample [N m]."""
+        self.tau_held_nm = self.vector(tau_nm, "applied torque [N m]")
+
+
+#: force-reduction factors tried, 0 (damper only) to 1 (the full command), (33,)
+S_GRID = np.linspace(0.0, 1.0, 33)
+#: the smallest port response kept [rad/s per N m] (an infinitely heavy port is not believed)
+KAPPA_MIN = 1e-3
+
+
+class PortResponse:
+    """The port's identified response ``kappa = 1 / M`` [rad/s per N m] (``M``: its discrete
+    "mass" ``I / dt``), from the observer's own data, no configured model: a torque change
+    ``dtau(n-1)`` changes the velocity's slope by ``kappa dtau``,
+
+        y(n) = (v(n) - v(n-1)) - (v(n-1) - v(n-2)) = kappa (tau(n-1) - tau(n-2)) + rest
+    v(n+1) ~ 2 v(n) - v(n-1) + kappa (tau(n) - tau(n-1))                   (the prediction)
+
+    fitted by least squares with forgetting ``lam``; ``kappa = max(fit, kappa_floor)``
+    where ``kappa_floor = 1 / port_mass`` (a configured mass can only make it more cautious).
+    Before a torque change has been seen it is ``kappa0`` (a light port: cautious)."""
+
+    def __init__(self, n_ports: int, kappa_floor, kappa0: float, lam: float = 0.98) -> None:
+        self.kappa_floor, self.kappa0, self.lam = np.broadcast_to(kappa_floor, (n_ports,)), kappa0, lam
+        self.sxx, self.sxy = np.zeros(n_ports), np.zeros(n_ports)
+        self.v = np.zeros((2, n_ports))  # v(n-1), v(n-2)
+        self.tau = np.zeros((2, n_ports))  # torques held over the last two steps
+        self.kappa = np.maximum(np.full(n_ports, kappa0), self.kappa_floor)
+
+    def update(self, v: np.ndarray, tau_held: np.ndarray) -> np.ndarray:
+        """Feed ``v(n)`` and the torque held over the last step; returns ``kappa`` (n_ports,)."""
+        x = tau_held - self.tau[0]
+        y = (v - self.v[0]) - (self.v[0] - self.v[1])
+        self.sxx = self.lam * self.sxx + x * x
+        self.sxy = self.lam * self.sxy + x * y
+        seen = self.sxx > 1e-8
+        fit = np.where(seen, self.sxy / np.where(seen, self.sxx, 1.0), self.kappa0)
+        self.kappa = np.maximum(np.maximum(fit, KAPPA_MIN), self.kappa_floor)
+        self.v = np.stack([v, self.v[0]])
+        self.tau = np.stack([tau_held, self.tau[0]])
+        return self.kappa
+
+    def predicted_velocity(self, v: np.ndarray, tau_new: np.ndarray) -> np.ndarray:
+        """``v(n+1)`` for candidate torques ``tau_new`` (n_ports, K): the last slope carried
+        on plus ``kappa (tau_new - tau(n-1))``."""
+        return (2.0 * v - self.v[1])[:, None] + self.kappa[:, None] * (tau_new - self.tau[0][:, None])
+
+
+class PassivityController:
+    """One-port PO/PC on ``n_ports`` actuator ports (module docstring).
+
+    ``filter(q_rad, f_nm, dt_s)`` observes, then returns the torque to apply; call
+    ``applied(tau)`` when the actuator applied something else (driver clipping, a stale or
+    refused command, an e-stop) and ``observe(q_rad)`` on cycles without a command. Attributes
+    (n_ports,) after each call: ``energy_j`` (exact port energy), ``budget_j`` (what the
+    controller may spend), ``alpha`` damping [N m s/rad], ``force_scale`` ``s``, ``reduced``
+    (``s < 1``), ``saturated`` (the actuator limit cut command or damping), ``velocity_rad_s``,
+    ``kappa`` the identified port response; ``forfeited_j`` the credit given up.
     """
 
     def __init__(self, dt_s: float, n_ports: int = 5, config: PassivityConfig | None = None) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise TeleopConfigError(f"PassivityController: dt_s must be finite and > 0, got {dt_s!r}")
-        if int(n_ports) < 1:
-            raise TeleopConfigError(f"PassivityController: n_ports must be >= 1, got {n_ports!r}")
         self.dt_s = float(dt_s)
-        self.n_ports = int(n_ports)
+        self.observer = PortObserver(n_ports)
+        self.n_ports = self.observer.n_ports
         self.config = config or PassivityConfig()
         self.torque_limit_nm = self._per_port(self.config.torque_limit_nm, "torque_limit_nm")
-        self.max_damping_nm_s_rad = self._per_port(self.config.max_damping_nm_s_rad, "max_damping_nm_s_rad")
+        self.port_mass = self._per_port(self.config.port_mass_nm_s_rad, "port_mass_nm_s_rad")
         self.reset()
 
     def reset(self) -> None:
-        """Zero the observed energies and the held torque (start of a session, after a stop)."""
+        """Restart (a session start, a driver reconnect): energies zero, nothing held."""
         n = self.n_ports
-        self.energy_j = np.zeros(n)
-        self.alpha = np.zeros(n)
-        self.saturated = np.zeros(n, dtype=bool)
-        self.capped = np.zeros(n, dtype=bool)
-        self.reduced = np.zeros(n, dtype=bool)
-        self.force_scale = np.ones(n)
-        self.velocity_rad_s = np.zeros(n)
-        self.dissipated_j = np.zeros(n)
-        self._tau_held = np.zeros(n)
-        self._dt_held = 0.0
+        self.observer.reset()
+        self.response = PortResponse(n, 1.0 / self.port_mass, 1.0 / self.config.initial_mass_nm_s_rad)
+        self.forfeited_j = np.zeros(n)
+        self.alpha, self.force_scale = np.zeros(n), np.ones(n)
+        self.reduced, self.saturated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         self.steps = 0
 
     def _per_port(self, value, name: str) -> np.ndarray:
@@ -205,79 +246,79 @@ class PassivityController:
             raise TeleopConfigError(f"PassivityConfig.{name}: expected 1 or {self.n_ports} values, got {v.size}")
         return np.broadcast_to(v, (self.n_ports,)).copy()
 
-    def _vector(self, x, what: str) -> np.ndarray:
-        arr = np.asarray(x, dtype=float).reshape(-1)
-        if arr.shape != (self.n_ports,) or not np.all(np.isfinite(arr)):
-            raise TeleopConfigError(
-                f"PassivityController.filter: {what} must be {self.n_ports} finite numbers, got {x!r}"
-            )
-        return arr
+    @property
+    def energy_j(self) -> np.ndarray:
+        return self.observer.energy_j
 
-    def filter(self, v, f, dt_s: float | None = None) -> np.ndarray:
-        """Torques to apply (n_ports,) [N m] from port velocities ``v`` [rad/s] and
-        commanded torques ``f`` [N m] (both (n_ports,)), over a step of ``dt_s``
-        (default: the constructor's ``dt_s``)."""
-        v = self._vector(v, "v [rad/s]")
-        tau1 = self._vector(f, "f [N m]")
+    @property
+    def budget_j(self) -> np.ndarray:
+        return self.observer.energy_j - self.forfeited_j
+
+    @property
+    def velocity_rad_s(self) -> np.ndarray:
+        return self.observer.velocity_rad_s
+
+    @property
+    def kappa(self) -> np.ndarray:
+        return self.response.kappa
+
+    def observe(self, q_rad, dt_s: float | None = None) -> None:
+        """Book the last step (on every cycle, used command or not); caps the credit."""
+        obs = self.observer
+        obs.observe(q_rad, self.dt_s if dt_s is None else float(dt_s))
+        self.response.update(obs.velocity_rad_s, obs.tau_held_nm)
+        np.maximum(self.forfeited_j, obs.energy_j - self.config.credit_limit_j, out=self.forfeited_j)
+
+    def applied(self, tau_nm) -> None:
+        """The torque really applied until the next sample (see ``PortObserver.applied``)."""
+        self.observer.applied(tau_nm)
+
+    def filter(self, q_rad, f_nm, dt_s: float | None = None) -> np.ndarray:
+        """Torques to apply (n_ports,) [N m] from actuator angles ``q_rad`` and commanded
+        torques ``f_nm`` (both (n_ports,)); books them as applied."""
         dt = self.dt_s if dt_s is None else float(dt_s)
-        if not (math.isfinite(dt) and dt > 0):
-            raise TeleopConfigError(f"PassivityController.filter: dt_s must be finite and > 0, got {dt_s!r}")
-        cfg = self.config
-        if cfg.observer == "held":
-            # replace the last step's estimate (held torque x old velocity) by its measured value
-            self.energy_j = self.energy_j + self._dt_held * self._tau_held * (self.velocity_rad_s - v)
-        lim = self.torque_limit_nm
-        command_clipped = np.abs(tau1) > lim
-        tau1 = np.clip(tau1, -lim, lim)
-        tau1_commanded = tau1
-        e_obs = self.energy_j - dt * tau1 * v
-        alpha = np.zeros(self.n_ports)
-        capped = np.zeros(self.n_ports, dtype=bool)
-        scale = np.ones(self.n_ports)
+        f = self.observer.vector(f_nm, "f [N m]")
+        self.observe(q_rad, dt)
+        return self.control(f, self.budget_j, dt)
+
+    def control(self, f_nm: np.ndarray, budget_j: np.ndarray, dt_s: float) -> np.ndarray:
+        """The PC on an already observed step with budget ``budget_j`` (n_ports,) [J]."""
+        lim, v, cfg = self.torque_limit_nm, self.observer.velocity_rad_s, self.config
+        tau1 = np.clip(f_nm, -lim, lim)
+        alpha, s = np.zeros(self.n_ports), np.ones(self.n_ports)
         if cfg.enabled:
-            need = (v * v > cfg.velocity_gate_rad_s**2) & (e_obs < 0.0)
-            alpha[need] = -e_obs[need] / (dt * v[need] ** 2)
-            capped = alpha > self.max_damping_nm_s_rad
-            alpha = np.minimum(alpha, self.max_damping_nm_s_rad)
-            if cfg.force_reduction:
-                scale = self._force_scale(tau1, alpha, v, dt)
-        tau1 = scale * tau1
-        tau_wanted = tau1 - alpha * v
+            # Hannaford & Ryu's damper on the deficit the command would leave, capped at M
+            e_pc = budget_j - dt_s * tau1 * v
+            need = (e_pc < 0.0) & (v * v > cfg.velocity_gate_rad_s**2)
+            alpha[need] = -e_pc[need] / (dt_s * v[need] ** 2)
+            alpha = np.minimum(alpha, 1.0 / self.response.kappa)
+            s = self._force_scale(tau1, alpha, v, budget_j, dt_s)
+        tau_wanted = s * tau1 - alpha * v
         tau = np.clip(tau_wanted, -lim, lim)
-        self.saturated = (tau != tau_wanted) | command_clipped
-        self.capped = capped
-        self.reduced = scale < 1.0
-        self.force_scale = scale
-        self.dissipated_j += dt * (tau1_commanded - tau) * v
-        self.energy_j = self.energy_j - dt * tau * v
-        self.alpha = alpha
-        self.velocity_rad_s = v
-        self._tau_held, self._dt_held = tau, dt
+        self.saturated = (np.abs(f_nm) > lim) | (tau != tau_wanted)
+        self.alpha, self.force_scale, self.reduced = alpha, s, s < 1.0
+        self.observer.applied(tau)
         self.steps += 1
         return tau
 
-    def _force_scale(self, tau1: np.ndarray, alpha: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
-        """``s`` (n_ports,): the largest factor of ``S_GRID`` for which the predicted energy
-        ``E - dt tau(s) v_next(s)`` (module docstring; ``tau(s) = s tau1 - alpha v``) stays
-        >= ``energy_floor_j``; where none does, the one predicting the most (largest on ties)."""
-        floor = self.config.energy_floor_j
-        mass = self.max_damping_nm_s_rad[:, None]
+    def _force_scale(self, tau1, alpha, v, budget_j, dt_s) -> np.ndarray:
+        """The largest ``s`` of ``S_GRID`` whose predicted step keeps the budget >= 0,
+        ``W - dt tau(s) v_next(s) >= 0`` with ``tau(s) = clip(s tau1 - alpha v)`` as applied;
+        where none does, the one predicting the most energy (``s = 0``: the damper only)."""
         lim = self.torque_limit_nm[:, None]
-        tau_s = np.clip(S_GRID[None, :] * tau1[:, None] - (alpha * v)[:, None], -lim, lim)  # as applied
-        # the last acceleration carried on, plus what the torque change does to the mass M
-        v_next = (2.0 * v - self.velocity_rad_s)[:, None] + (tau_s - self._tau_held[:, None]) / mass
-        e_model = self.energy_j[:, None] - dt * tau_s * v_next
-        ok = e_model >= floor
+        tau_s = np.clip(S_GRID[None, :] * tau1[:, None] - (alpha * v)[:, None], -lim, lim)
+        e_pred = budget_j[:, None] - dt_s * tau_s * self.response.predicted_velocity(v, tau_s)
+        ok = e_pred >= 0.0
         last = S_GRID.size - 1
-        best = np.where(ok.any(axis=1), last - np.argmax(ok[:, ::-1], axis=1), last - np.argmax(e_model[:, ::-1], axis=1))
+        best = np.where(ok.any(axis=1), last - np.argmax(ok[:, ::-1], axis=1), last - np.argmax(e_pred[:, ::-1], axis=1))
         return S_GRID[best]
 
 
 def damping_cap_nm_s_rad(jacobian, inertia_kg_m2, dt_s: float) -> float:
     """``M = 1 / sum_k j_k^2 dt / I_k`` [N m s/rad]: the discrete "mass" of an actuator port
     driving joints ``k`` of inertia ``I_k`` through ``tau_k = j_k tau_a`` (a 1-DoF port:
-    ``jacobian=[1]``, ``M = I / dt``). A damper ``-alpha v(n)`` held over the step is stable
-    below ``2 M`` (the joints' own damping only raises that bound); ``M`` keeps a margin of 2."""
+    ``I / dt``). A damper ``-alpha v(n)`` held over the step is unstable above ``2 M`` (the
+    operator's own damping only raises that bound); ``M`` keeps a margin of 2."""
     j = np.asarray(jacobian, dtype=float).reshape(-1)
     inertia = np.broadcast_to(np.asarray(inertia_kg_m2, dtype=float).reshape(-1), j.shape)
     if not (math.isfinite(dt_s) and dt_s > 0) or np.any(~(inertia > 0)):
