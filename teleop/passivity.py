@@ -116,8 +116,9 @@ class PortObserver:
     over it (``applied``); ``(n_ports,)`` attributes: ``energy_in_j``, ``energy_out_j``,
     ``energy_j = energy_in_j - energy_out_j``, ``velocity_rad_s`` (backward difference), and
     ``step_in_j`` the energy into the network over the last step. A non-finite position is
-    refused (``TeleopConfigError``) and changes nothing: the pending step is booked with the
-    next valid position (exact when the held torque is zero over the gap, as the exo node makes it).
+    refused (``TeleopConfigError``) and changes nothing: the pending step is then booked with
+    the next valid position and the torque held before the gap, the one path that is not exact
+    (an encoder fault; ``teleop.safety`` stops on it).
     """
 
     def __init__(self, n_ports: int) -> None:
@@ -277,8 +278,8 @@ class PassivityController:
         """Torques to apply (n_ports,) [N m] from actuator angles ``q_rad`` and commanded
         torques ``f_nm`` (both (n_ports,)); books them as applied."""
         dt = self.dt_s if dt_s is None else float(dt_s)
+        self.observe(q_rad, dt)  # the sample is booked even when the command is refused below
         f = self.observer.vector(f_nm, "f [N m]")
-        self.observe(q_rad, dt)
         return self.control(f, self.budget_j, dt)
 
     def control(self, f_nm: np.ndarray, budget_j: np.ndarray, dt_s: float) -> np.ndarray:
