@@ -168,44 +168,50 @@ class PortObserver:
 S_GRID = np.linspace(0.0, 1.0, 33)
 #: the smallest port response kept [rad/s per N m] (an infinitely heavy port is not believed)
 KAPPA_MIN = 1e-3
+#: how fast the identified response may fall per step (a time constant of 1000 steps)
+KAPPA_DECAY = 0.999
+#: the deficit damper's cap as a fraction of the identified port mass M = 1 / kappa
+DAMPING_CAP_OF_M = 0.5
 
 
 class PortResponse:
-    """The port's identified response ``kappa = 1 / M`` [rad/s per N m] (``M``: its discrete
-    "mass" ``I / dt``), from the observer's own data, no configured model: a torque change
-    ``dtau(n-1)`` changes the velocity's slope by ``kappa dtau``,
+    """The port's identified response ``kappa = 1 / M = dt / I`` [rad/s per N m s] from the
+    observer's own data, no configured model. With the torque held over each step and ``v``
+    the encoder's backward difference (the mean velocity over a step), a port of inertia ``I``
+    under a slowly varying rest of the forces gives::
 
-        y(n) = (v(n) - v(n-1)) - (v(n-1) - v(n-2)) = kappa (tau(n-1) - tau(n-2)) + rest
-    v(n+1) ~ 2 v(n) - v(n-1) + kappa (tau(n) - tau(n-1))                   (the prediction)
+        y(n) = (v(n) - v(n-1)) - (v(n-1) - v(n-2)) = kappa / 2 (tau(n-1) - tau(n-3)) + rest
+        v(n+1) ~ 2 v(n) - v(n-1) + kappa / 2 (tau(n) - tau(n-2))            (the prediction)
 
-    fitted by least squares with forgetting ``lam``; ``kappa = max(fit, kappa_floor)``
-    where ``kappa_floor = 1 / port_mass`` (a configured mass can only make it more cautious).
-    Before a torque change has been seen it is ``kappa0`` (a light port: cautious)."""
+    ``kappa / 2`` is fitted by least squares with forgetting ``lam``; ``kappa`` is never below
+    ``kappa_floor = 1 / port_mass`` (a configured mass can only make it more cautious) nor
+    ``KAPPA_MIN``, and is ``kappa0`` until a torque change has been seen (cautious)."""
 
     def __init__(self, n_ports: int, kappa_floor, kappa0: float, lam: float = 0.98) -> None:
         self.kappa_floor, self.kappa0, self.lam = np.broadcast_to(kappa_floor, (n_ports,)), kappa0, lam
-        self.sxx, self.sxy = np.zeros(n_ports), np.zeros(n_ports)
+        self.sxx, self.sxy, self.fit_max = np.zeros(n_ports), np.zeros(n_ports), np.zeros(n_ports)
         self.v = np.zeros((2, n_ports))  # v(n-1), v(n-2)
-        self.tau = np.zeros((2, n_ports))  # torques held over the last two steps
+        self.tau = np.zeros((2, n_ports))  # the torques held over the two steps before the last
         self.kappa = np.maximum(np.full(n_ports, kappa0), self.kappa_floor)
 
     def update(self, v: np.ndarray, tau_held: np.ndarray) -> np.ndarray:
-        """Feed ``v(n)`` and the torque held over the last step; returns ``kappa`` (n_ports,)."""
-        x = tau_held - self.tau[0]
+        """Feed ``v(n)`` and ``tau(n-1)``, the torque held over the last step; returns ``kappa``."""
+        x = tau_held - self.tau[1]
         y = (v - self.v[0]) - (self.v[0] - self.v[1])
         self.sxx = self.lam * self.sxx + x * x
         self.sxy = self.lam * self.sxy + x * y
         seen = self.sxx > 1e-8
-        fit = np.where(seen, self.sxy / np.where(seen, self.sxx, 1.0), self.kappa0)
-        self.kappa = np.maximum(np.maximum(fit, KAPPA_MIN), self.kappa_floor)
+        fit = 2.0 * self.sxy / np.where(seen, self.sxx, 1.0)
+        # a single poor fit (e.g. while the port chatters) may not make the port look heavy
+        self.fit_max = np.maximum(fit, self.fit_max * KAPPA_DECAY)
+        self.kappa = np.maximum(np.where(seen, np.maximum(self.fit_max, KAPPA_MIN), self.kappa0), self.kappa_floor)
         self.v = np.stack([v, self.v[0]])
         self.tau = np.stack([tau_held, self.tau[0]])
         return self.kappa
 
     def predicted_velocity(self, v: np.ndarray, tau_new: np.ndarray) -> np.ndarray:
-        """``v(n+1)`` for candidate torques ``tau_new`` (n_ports, K): the last slope carried
-        on plus ``kappa (tau_new - tau(n-1))``."""
-        return (2.0 * v - self.v[1])[:, None] + self.kappa[:, None] * (tau_new - self.tau[0][:, None])
+        """``v(n+1)`` (n_ports, K) for candidate torques ``tau_new`` (n_ports, K)."""
+        return (2.0 * v - self.v[1])[:, None] + 0.5 * self.kappa[:, None] * (tau_new - self.tau[1][:, None])
 
 
 class PassivityController:
@@ -288,11 +294,12 @@ class PassivityController:
         tau1 = np.clip(f_nm, -lim, lim)
         alpha, s = np.zeros(self.n_ports), np.ones(self.n_ports)
         if cfg.enabled:
-            # Hannaford & Ryu's damper on the deficit the command would leave, capped at M
-            e_pc = budget_j - dt_s * tau1 * v
+            # Hannaford & Ryu's damper on the deficit left with the command's passive part (its
+            # active part is force reduction's), capped at DAMPING_CAP_OF_M * M
+            e_pc = budget_j + dt_s * np.maximum(-tau1 * v, 0.0)
             need = (e_pc < 0.0) & (v * v > cfg.velocity_gate_rad_s**2)
             alpha[need] = -e_pc[need] / (dt_s * v[need] ** 2)
-            alpha = np.minimum(alpha, 1.0 / self.response.kappa)
+            alpha = np.minimum(alpha, DAMPING_CAP_OF_M / self.response.kappa)
             s = self._force_scale(tau1, alpha, v, budget_j, dt_s)
         tau_wanted = s * tau1 - alpha * v
         tau = np.clip(tau_wanted, -lim, lim)

@@ -86,25 +86,44 @@ def test_energy_bounded_command_spends_at_most_the_budget():
     pc.filter([0.5e-3], [-0.02])  # v = 0.5 rad/s, resisting: absorbs energy
     pc.filter([1.0e-3], [-0.02])
     assert pc.energy_j[0] == pytest.approx(0.02 * 0.5e-3)  # booked: the held -0.02 N m over 0.5 mrad
-    budget = pc.budget_j[0]
     tau = pc.filter([1.5e-3], [0.3])[0]  # wants to push along v: 1.5e-4 J, far more than stored
-    assert 0.0 <= pc.force_scale[0] < 1.0 and pc.reduced[0]
-    v_next = 2 * 0.5 - 0.5 + pc.kappa[0] * (tau - (-0.02))
-    assert budget + pc.energy_j[0] - pc.energy_j[0] - DT_S * tau * v_next >= -1e-15  # predicted >= 0
+    s, budget, v = pc.force_scale[0], pc.budget_j[0], pc.velocity_rad_s[0]
+    assert 0.0 <= s < 1.0 and pc.reduced[0] and pc.alpha[0] == 0.0
+    assert tau == pytest.approx(s * 0.3)
+
+    def predicted(tau_nm):  # the energy left after the step as the controller predicts it
+        return budget - DT_S * tau_nm * pc.response.predicted_velocity(np.array([v]), np.array([[tau_nm]]))[0, 0]
+
+    assert predicted(tau) >= -1e-15  # the chosen factor keeps the prediction >= 0 ...
+    assert predicted((s + 1 / 32) * 0.3) < 0.0  # ... and is the largest on the grid that does
     free = PassivityController(DT_S, 1, PassivityConfig(enabled=False))
     free.filter([0.0], [0.3])
     assert free.filter([1e-3], [0.3])[0] == 0.3  # disabled: untouched, still observed
     assert free.energy_j[0] == pytest.approx(-0.3e-3)
 
 
+def test_deficit_is_damped_within_the_cap():
+    """A deficit (here planted by an unbudgeted push) is dissipated by Hannaford & Ryu's damper
+    alpha = -W / (dt v^2), capped at half the identified port mass."""
+    pc = PassivityController(DT_S, 1, PassivityConfig(enabled=False))
+    pc.filter([0.0], [0.3])
+    pc.filter([1e-3], [0.3])  # the port delivered 0.3 mJ: W = -0.3 mJ
+    on = PassivityController(DT_S, 1, PassivityConfig(port_mass_nm_s_rad=0.1, initial_mass_nm_s_rad=0.1))
+    on.observer, on.response = pc.observer, on.response
+    tau = on.control(np.array([0.0]), on.budget_j, DT_S)[0]
+    assert on.budget_j[0] == pytest.approx(-0.3e-3)
+    assert on.alpha[0] == pytest.approx(0.05)  # -W / (dt v^2) = 0.3 would exceed 0.5 M = 0.05
+    assert tau == pytest.approx(-0.05 * 1.0)
+
+
 def test_credit_is_capped():
-    pc = PassivityController(DT_S, 1, PassivityConfig(credit_limit_j=1e-4))
+    pc = PassivityController(DT_S, 1, PassivityConfig(credit_limit_j=1e-4, enabled=False))
     q = 0.0
     pc.filter([q], [-0.2])
     for _ in range(20):  # resisting 0.2 N m over 1 mrad per step: 0.2 mJ per step absorbed
         q += 1e-3
         pc.filter([q], [-0.2])
-    assert pc.energy_j[0] > 3e-3
+    assert pc.energy_j[0] == pytest.approx(20 * 0.2e-3)
     assert pc.budget_j[0] == pytest.approx(1e-4)
     assert pc.forfeited_j[0] == pytest.approx(pc.energy_j[0] - 1e-4)
 

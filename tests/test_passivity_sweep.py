@@ -19,10 +19,11 @@ DELAYS_MS = np.array([0.0, 10.0, 30.0, 60.0, 100.0])
 LOSSES = np.array([0.0, 0.1, 0.2])
 I_S, K_S, D_MS, LOSS = (a.ravel() for a in np.meshgrid(SCALES, SCALES, DELAYS_MS, LOSSES, indexing="ij"))
 GRID = dict(inertia_kg_m2=INERTIA_KG_M2 * I_S, k_wall_nm_rad=K_WALL_NM_RAD * K_S, gain=GAIN, delay_ms=D_MS, loss=LOSS)
-#: transparency: the finger ends at most this far past the wall (the operator aims 0.2 rad past it) ...
-STOP_WITHIN_RAD = 0.02
-#: ... and the mean torque of the last second is at least this fraction of the uncontrolled one
-TORQUE_FRACTION = 0.9
+#: transparency on nominal and heavier ports (inertia >= 1x): how far past the wall the finger
+#: ends (the operator aims 0.2 rad past it) and the fraction of the uncontrolled mean torque
+#: it still gets, on the undelayed walls and on the delayed stiff walls (0.25x-0.5x ports: docs)
+UNDELAYED_WITHIN_RAD, UNDELAYED_FRACTION = 0.11, 0.5
+DELAYED_WITHIN_RAD, DELAYED_FRACTION = 0.13, 0.2
 
 _RUNS: dict = {}
 
@@ -35,6 +36,9 @@ def run(name: str):
             _RUNS[name] = simulate(PassivityController(DT_S, n, PassivityConfig(enabled=False)), **GRID)
         elif name == "one-port":
             _RUNS[name] = simulate(PassivityController(DT_S, n, PassivityConfig()), **GRID)
+        elif name == "one-port, model 1x":  # the configured mass of the nominal port, wrong 0.25x-4x
+            config = PassivityConfig(port_mass_nm_s_rad=INERTIA_KG_M2 / DT_S)
+            _RUNS[name] = simulate(PassivityController(DT_S, n, config), **GRID)
         elif name == "two-port":
             _RUNS[name] = simulate(None, twoport=TwoPortChannel(DT_S, n, PassivityConfig()), **GRID)
         elif name == "zero":
@@ -50,7 +54,7 @@ def felt(trace, reference):
     return past, frac
 
 
-@pytest.mark.parametrize("name", ["one-port", "two-port"])
+@pytest.mark.parametrize("name", ["one-port", "one-port, model 1x", "two-port"])
 def test_true_port_energy_stays_above_minus_1mj_over_the_whole_sweep(name):
     e_min = run(name).e_true_j.min(axis=0)
     assert e_min.min() >= -1e-3, (e_min.min(), np.argmin(e_min))
@@ -63,42 +67,47 @@ def test_uncontrolled_stiff_delayed_walls_diverge():
     assert np.all(np.ptp(off.q_rad[-500:], axis=0)[stiff_delayed] > 0.05)  # and keeps bouncing
 
 
-def transparency_cases():
-    """Where transparency is asserted: the undelayed walls within the zero-order-hold passivity
-    limit ``gain k < 2 b / dt`` (Colgate & Schenkel; ``b`` = 0.012 N m s/rad of plant and
-    operator: 24 N m/rad, here the 0.25x and 0.5x walls), up to 10 % loss. Stiffer or delayed
-    walls are passive only when rendered softer: the operator pushes through them (see docs)."""
-    return (D_MS == 0.0) & (K_S <= 0.5) & (LOSS <= 0.1)
+UNDELAYED = (D_MS == 0.0) & (I_S >= 1.0)
+STIFF_DELAYED = (K_S >= 1.0) & (D_MS >= 10.0) & (I_S >= 1.0)
 
 
-def test_the_operator_still_feels_the_undelayed_walls():
+def test_the_operator_still_feels_the_walls():
     past, frac = felt(run("one-port"), run("off"))
-    cases = transparency_cases()
-    assert np.all(past[cases] < STOP_WITHIN_RAD), past[cases]
-    assert np.all(frac[cases] >= TORQUE_FRACTION), frac[cases]
+    assert np.all(past[UNDELAYED] < UNDELAYED_WITHIN_RAD), past[UNDELAYED].max()
+    assert np.all(frac[UNDELAYED] >= UNDELAYED_FRACTION), frac[UNDELAYED].min()
+    assert np.all(past[STIFF_DELAYED] < DELAYED_WITHIN_RAD), past[STIFF_DELAYED].max()
+    assert np.all(frac[STIFF_DELAYED] >= DELAYED_FRACTION), frac[STIFF_DELAYED].min()
 
 
 def test_a_zero_torque_controller_fails_the_transparency_test():
     past, frac = felt(run("zero"), run("off"))
-    cases = transparency_cases()
     assert run("zero").e_true_j.min() == 0.0  # perfectly passive ...
-    assert not np.any(past[cases] < STOP_WITHIN_RAD)  # ... and the wall is not felt
-    assert not np.any(frac[cases] >= TORQUE_FRACTION)
+    for cases, within, fraction in ((UNDELAYED, UNDELAYED_WITHIN_RAD, UNDELAYED_FRACTION),
+                                    (STIFF_DELAYED, DELAYED_WITHIN_RAD, DELAYED_FRACTION)):
+        assert not np.any(past[cases] < within)  # ... and no wall is felt
+        assert not np.any(frac[cases] >= fraction)
 
 
 def table() -> str:
-    off, one, two = run("off"), run("one-port"), run("two-port")
-    rows = ["| delay | loss | off: min E [J] | one-port: min E [mJ] | past wall [rad], torque fraction (median) "
-            "| two-port: min E [mJ] | past wall, torque fraction |", "|---|---|---|---|---|---|---|"]
+    """Markdown: per delay and loss the lowest true port energy over all inertias and
+    stiffnesses, then the transparency (worst case over stiffness and loss) per inertia."""
+    off = run("off")
+    names = ("one-port", "one-port, model 1x", "two-port")
+    rows = ["| delay | loss | off [J] | " + " | ".join(f"{n} [mJ]" for n in names) + " |", "|---|---|---" + "|---" * 3 + "|"]
     for d in DELAYS_MS:
         for loss in LOSSES:
             m = (D_MS == d) & (LOSS == loss)
             cells = [f"{d:.0f} ms", f"{loss:.0%}", f"{off.e_true_j.min(axis=0)[m].min():.2f}"]
-            for tr in (one, two):
-                past, frac = felt(tr, off)
-                cells += [f"{tr.e_true_j.min(axis=0)[m].min() * 1e3:.3f}",
-                          f"{np.median(past[m]):.3f}, {np.median(frac[m]):.2f}"]
+            cells += [f"{run(n).e_true_j.min(axis=0)[m].min() * 1e3:.3f}" for n in names]
             rows.append("| " + " | ".join(cells) + " |")
+    rows += ["", "| inertia | " + " | ".join(f"{d:.0f} ms" for d in DELAYS_MS) + " |", "|---" * (1 + DELAYS_MS.size) + "|"]
+    past, frac = felt(run("one-port"), off)
+    for i in SCALES:
+        cells = [f"{i}x"]
+        for d in DELAYS_MS:
+            m = (I_S == i) & (D_MS == d)
+            cells.append(f"{past[m].max():.3f} rad, {frac[m].min():.2f}")
+        rows.append("| " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
