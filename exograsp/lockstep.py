@@ -101,7 +101,7 @@ class LockstepSession:
         self.port = PassivityPort.build(self.bus, self.clock, rate_hz=c.exo_rate_hz,
                                         publish_hz=c.passivity_publish_hz, enabled=c.passivity,
                                         actuator_limit_nm=self.kinematics.actuator_limit_nm,
-                                        max_damping_nm_s_rad=c.passivity_max_damping_nm_s_rad)
+                                        port_mass_nm_s_rad=c.passivity_max_damping_nm_s_rad)
         self.recorder = None
         if recorder_factory is not None:  # first subscriber: it sees every message
             self.recorder = recorder_factory(self.bus, self.clock, session_metadata(c, self.calibration))

@@ -86,7 +86,7 @@ def passivity_hooks(args) -> node_cli.NodeHooks:
 
     def port_controller(bus, clock, config):
         return PassivityPort.build(bus, clock, rate_hz=config.rate_hz, publish_hz=args.passivity_publish_hz,
-                                   enabled=not args.no_passivity, max_damping_nm_s_rad=caps,
+                                   enabled=not args.no_passivity, port_mass_nm_s_rad=caps,
                                    actuator_limit_nm=UHexKinematics().actuator_limit_nm)
 
     def on_cycle(node, bus, clock):

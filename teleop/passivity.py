@@ -175,43 +175,44 @@ DAMPING_CAP_OF_M = 0.5
 
 
 class PortResponse:
-    """The port's identified response ``kappa = 1 / M = dt / I`` [rad/s per N m s] from the
-    observer's own data, no configured model. With the torque held over each step and ``v``
-    the encoder's backward difference (the mean velocity over a step), a port of inertia ``I``
-    under a slowly varying rest of the forces gives::
+    """The port's response identified online from the observer's own data (no configured
+    model): an ARX model of the next encoder velocity (the mean over a step) fitted by
+    recursive least squares with forgetting ``lam``::
 
-        y(n) = (v(n) - v(n-1)) - (v(n-1) - v(n-2)) = kappa / 2 (tau(n-1) - tau(n-3)) + rest
-        v(n+1) ~ 2 v(n) - v(n-1) + kappa / 2 (tau(n) - tau(n-2))            (the prediction)
+        v(n+1) = theta . [v(n), v(n-1), tau(n), tau(n-1), tau(n-2)]
 
-    ``kappa / 2`` is fitted by least squares with forgetting ``lam``; ``kappa`` is never below
-    ``kappa_floor = 1 / port_mass`` (a configured mass can only make it more cautious) nor
-    ``KAPPA_MIN``, and is ``kappa0`` until a torque change has been seen (cautious)."""
+    It covers a mass (``I``: ``theta = [2, -1, k/2, 0, -k/2]``, ``k = dt / I``), a damper-like
+    port (the operator's joint damping dominates: ``v(n+1) ~ tau(n) / b``) and mixtures.
+    ``theta`` starts at the mass model of ``kappa0``. ``kappa = 2 theta[2]``, the response
+    to this step's torque (``1 / M``), is never below ``kappa_floor = 1 / port_mass`` (a
+    configured mass can only make it more cautious) nor ``KAPPA_MIN``, and may fall only
+    slowly (``KAPPA_DECAY``): a poor fit while the port chatters may not make it look heavy."""
 
-    def __init__(self, n_ports: int, kappa_floor, kappa0: float, lam: float = 0.98) -> None:
-        self.kappa_floor, self.kappa0, self.lam = np.broadcast_to(kappa_floor, (n_ports,)), kappa0, lam
-        self.sxx, self.sxy, self.fit_max = np.zeros(n_ports), np.zeros(n_ports), np.zeros(n_ports)
-        self.v = np.zeros((2, n_ports))  # v(n-1), v(n-2)
-        self.tau = np.zeros((2, n_ports))  # the torques held over the two steps before the last
+    def __init__(self, n_ports: int, kappa_floor, kappa0: float, lam: float = 0.99) -> None:
+        self.kappa_floor, self.lam = np.broadcast_to(np.asarray(kappa_floor, dtype=float), (n_ports,)), lam
+        self.theta = np.tile([2.0, -1.0, 0.5 * kappa0, 0.0, -0.5 * kappa0], (n_ports, 1))
+        self.p = np.tile(np.diag([1e-2, 1e-2, 1e2 * kappa0, 1e2 * kappa0, 1e2 * kappa0]), (n_ports, 1, 1))
+        self.phi = np.zeros((n_ports, 5))  # the regressor of the step being taken (tau(n) filled in later)
         self.kappa = np.maximum(np.full(n_ports, kappa0), self.kappa_floor)
 
     def update(self, v: np.ndarray, tau_held: np.ndarray) -> np.ndarray:
         """Feed ``v(n)`` and ``tau(n-1)``, the torque held over the last step; returns ``kappa``."""
-        x = tau_held - self.tau[1]
-        y = (v - self.v[0]) - (self.v[0] - self.v[1])
-        self.sxx = self.lam * self.sxx + x * x
-        self.sxy = self.lam * self.sxy + x * y
-        seen = self.sxx > 1e-8
-        fit = 2.0 * self.sxy / np.where(seen, self.sxx, 1.0)
-        # a single poor fit (e.g. while the port chatters) may not make the port look heavy
-        self.fit_max = np.maximum(fit, self.fit_max * KAPPA_DECAY)
-        self.kappa = np.maximum(np.where(seen, np.maximum(self.fit_max, KAPPA_MIN), self.kappa0), self.kappa_floor)
-        self.v = np.stack([v, self.v[0]])
-        self.tau = np.stack([tau_held, self.tau[0]])
+        phi = self.phi
+        phi[:, 2] = tau_held
+        pphi = np.einsum("nij,nj->ni", self.p, phi)
+        gain = pphi / (self.lam + np.einsum("ni,ni->n", phi, pphi))[:, None]
+        self.theta = self.theta + gain * (v - np.einsum("ni,ni->n", phi, self.theta))[:, None]
+        self.p = (self.p - gain[:, :, None] * pphi[:, None, :]) / self.lam
+        relaxed = np.maximum(2.0 * self.theta[:, 2], self.kappa * KAPPA_DECAY)
+        self.kappa = np.maximum(np.maximum(relaxed, KAPPA_MIN), self.kappa_floor)
+        self.phi = np.stack([v, phi[:, 0], np.zeros_like(v), tau_held, phi[:, 3]], axis=1)
         return self.kappa
 
     def predicted_velocity(self, v: np.ndarray, tau_new: np.ndarray) -> np.ndarray:
         """``v(n+1)`` (n_ports, K) for candidate torques ``tau_new`` (n_ports, K)."""
-        return (2.0 * v - self.v[1])[:, None] + 0.5 * self.kappa[:, None] * (tau_new - self.tau[1][:, None])
+        t, phi = self.theta, self.phi
+        rest = t[:, 0] * phi[:, 0] + t[:, 1] * phi[:, 1] + t[:, 3] * phi[:, 3] + t[:, 4] * phi[:, 4]
+        return rest[:, None] + 0.5 * self.kappa[:, None] * tau_new
 
 
 class PassivityController:

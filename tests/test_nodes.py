@@ -76,7 +76,7 @@ class ExoTestDouble(ExoDriver, SimulatedDevice):
 
     def _do_read(self) -> ExoState:
         q = np.full(uhex.N_JOINTS, 0.3 * np.sin(self.t_s))
-        return ExoState(self.clock.now_s(), q, np.zeros(14), np.zeros(5), np.ones(5),
+        return ExoState(self.clock.now_s(), q, np.zeros(14), np.full(5, self.t_s), np.ones(5),
                         self.torques[-1] if self.torques else np.zeros(5))
 
     def _do_write(self, command) -> Applied:
@@ -90,12 +90,18 @@ class ExoTestDouble(ExoDriver, SimulatedDevice):
 
 class HalvingPortController:
     def __init__(self):
-        self.calls = 0
+        self.calls, self.observed, self.applied_nm = 0, 0, []
 
-    def filter(self, v, f, dt_s):
+    def filter(self, q, f, dt_s):
         self.calls += 1
-        assert v.shape == (5,) and dt_s == pytest.approx(0.001)
+        assert q.shape == (5,) and dt_s == pytest.approx(0.001)
         return 0.5 * np.asarray(f)
+
+    def observe(self, q, dt_s):
+        self.observed += 1
+
+    def applied(self, tau_nm):
+        self.applied_nm.append(np.array(tau_nm))
 
 
 def record(bus, key_expr):
@@ -226,7 +232,10 @@ def test_exo_node_applies_commands_through_port_controller_and_zeroes_when_stale
     clock.advance_s(0.001)  # now 51 ms old: stale
     node.step()
     assert drv.torques[-1].tolist() == [0.0] * 5 and pc.calls == 50
-    assert node.counters()["stale_cycles"] == 2
+    assert node.counters()["stale_cycles"] == 2 and pc.observed == 2  # stale: observed only
+    # the controller is told what the driver really applied: clipped at 0.5, zero when stale
+    np.testing.assert_allclose(pc.applied_nm[-2], [0.1, 0.2, -0.1, 0.5, 0.0])
+    assert pc.applied_nm[-1].tolist() == [0.0] * 5 and len(pc.applied_nm) == 52
     motor = [codec.joint_state_arrays(codec.decode(codec.JOINT_STATE, p)) for k, p in got if k == topics.EXO_MOTOR_STATES]
     assert motor[-1].names == uhex.ACTUATOR_FULL_NAMES and motor[-1].velocity.tolist() == [1.0] * 5
     assert sum(k == topics.EXO_JOINT_STATES for k, _ in got) == 11  # every 5th of 52 cycles
@@ -239,23 +248,23 @@ def test_exo_node_applies_commands_through_port_controller_and_zeroes_when_stale
     assert drv.torques[-1].tolist() == [0.0] * 5 and drv.state is DriverState.DISCONNECTED
 
 
-def test_exo_node_survives_a_non_finite_encoder_velocity_with_zero_torque():
-    """Fault injection: the real passivity controller refuses a NaN port velocity; the 1 kHz
+def test_exo_node_survives_a_non_finite_encoder_angle_with_zero_torque():
+    """Fault injection: the real passivity controller refuses a NaN encoder angle; the 1 kHz
     node keeps running, applies zero torque that cycle and counts it."""
     from teleop.passivity import PassivityController
 
     class NanVelocityExo(ExoTestDouble):
         def _do_read(self) -> ExoState:
             s = super()._do_read()
-            v = np.ones(5)
-            v[1] = np.nan if len(self.torques) == 10 else 1.0
-            return ExoState(s.stamp_s, s.joint_position_rad, s.joint_velocity_rad_s, s.motor_position_rad, v,
+            q = np.array(s.motor_position_rad, dtype=float)
+            q[1] = np.nan if len(self.torques) == 10 else q[1]
+            return ExoState(s.stamp_s, s.joint_position_rad, s.joint_velocity_rad_s, q, s.motor_velocity_rad_s,
                             s.motor_torque_nm)
 
     clock, bus = SimClock(), LocalBus()
     drv = NanVelocityExo(clock)
     node = ExoNode(drv, bus, clock, ExoNodeConfig(), port_controller=PassivityController(0.001))
-    send(bus, topics.EXO_MOTOR_COMMANDS, uhex.ACTUATOR_FULL_NAMES, effort=[0.1] * 5)
+    send(bus, topics.EXO_MOTOR_COMMANDS, uhex.ACTUATOR_FULL_NAMES, effort=[-0.1] * 5)  # resisting the 1 rad/s flexion: passive
     for _ in range(20):
         clock.advance_s(0.001)
         node.step()

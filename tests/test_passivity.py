@@ -129,15 +129,19 @@ def test_credit_is_capped():
 
 
 def test_port_response_is_identified_from_the_plant():
-    """On the 10x plant the identified kappa is the port's 1/M = dt/I to within a factor 2
-    (measured 0.54x, 0.9x, 0.9x for 2.5e-5, 1e-4, 4e-4 kg m^2: the averaged encoder velocity
-    spreads a torque step over two samples), with no configured model; a configured lighter
-    mass raises it (more cautious), never lowers it."""
+    """On the 10x plant the ARX fit's response to this step's torque, 2 theta[2], is the port's
+    1/M = dt/I within 15 % (measured 0.95, 1.06, 1.09 for 2.5e-5, 1e-4, 4e-4 kg m^2) after 3 s,
+    with no configured model; the kappa the controller uses is never below it (it relaxes from
+    the cautious start), and a configured lighter mass raises it, never lowers it."""
     for inertia in (2.5e-5, 1e-4, 4e-4):
         pc = PassivityController(DT_S, 1, PassivityConfig())
-        simulate(pc, inertia, 100.0, 0.3, 0.0, t_s=1.0)
-        assert 0.5 < pc.kappa[0] * inertia / DT_S < 2.0, (inertia, pc.kappa[0])
+        simulate(pc, inertia, 100.0, 0.3, 0.0, t_s=3.0)
+        fit = 2.0 * pc.response.theta[0, 2]
+        assert fit * inertia / DT_S == pytest.approx(1.0, abs=0.15), (inertia, fit)
+        assert pc.kappa[0] >= fit
     r = PortResponse(1, kappa_floor=50.0, kappa0=1.0)
+    assert r.kappa[0] == 50.0
+    r.update(np.array([0.0]), np.array([0.0]))
     assert r.kappa[0] == 50.0
 
 

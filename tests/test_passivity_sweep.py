@@ -19,11 +19,11 @@ DELAYS_MS = np.array([0.0, 10.0, 30.0, 60.0, 100.0])
 LOSSES = np.array([0.0, 0.1, 0.2])
 I_S, K_S, D_MS, LOSS = (a.ravel() for a in np.meshgrid(SCALES, SCALES, DELAYS_MS, LOSSES, indexing="ij"))
 GRID = dict(inertia_kg_m2=INERTIA_KG_M2 * I_S, k_wall_nm_rad=K_WALL_NM_RAD * K_S, gain=GAIN, delay_ms=D_MS, loss=LOSS)
-#: transparency on nominal and heavier ports (inertia >= 1x): how far past the wall the finger
-#: ends (the operator aims 0.2 rad past it) and the fraction of the uncontrolled mean torque
-#: it still gets, on the undelayed walls and on the delayed stiff walls (0.25x-0.5x ports: docs)
-UNDELAYED_WITHIN_RAD, UNDELAYED_FRACTION = 0.11, 0.5
-DELAYED_WITHIN_RAD, DELAYED_FRACTION = 0.13, 0.2
+#: transparency on ports of 0.5x-4x the inertia: how far past the wall the finger ends (the
+#: operator aims 0.2 rad past it) and the fraction of the uncontrolled mean torque it still
+#: gets, on the undelayed walls and on the delayed stiff walls (the 0.25x ports: see docs)
+UNDELAYED_WITHIN_RAD, UNDELAYED_FRACTION = 0.02, 0.85
+DELAYED_WITHIN_RAD, DELAYED_FRACTION = 0.07, 0.35
 
 _RUNS: dict = {}
 
@@ -67,8 +67,8 @@ def test_uncontrolled_stiff_delayed_walls_diverge():
     assert np.all(np.ptp(off.q_rad[-500:], axis=0)[stiff_delayed] > 0.05)  # and keeps bouncing
 
 
-UNDELAYED = (D_MS == 0.0) & (I_S >= 1.0)
-STIFF_DELAYED = (K_S >= 1.0) & (D_MS >= 10.0) & (I_S >= 1.0)
+UNDELAYED = (D_MS == 0.0) & (I_S >= 0.5)
+STIFF_DELAYED = (K_S >= 1.0) & (D_MS >= 10.0) & (I_S >= 0.5)
 
 
 def test_the_operator_still_feels_the_walls():

@@ -5,15 +5,17 @@ Each cycle (``rate_hz``, 1 kHz by default)::
     state = driver.read()
     every rate_hz/publish_hz cycles: publish EXO_JOINT_STATES, EXO_MOTOR_STATES
     if a valid EXO_MOTOR_COMMANDS came within command_timeout_s:
-        tau_nm = port_controller.filter(state.motor_velocity_rad_s, command_nm, period_s)
+        tau_nm = port_controller.filter(state.motor_position_rad, command_nm, period_s)
                  (or command_nm without a port controller)
         (zero torque, counted in port_errors, when the controller refuses its input)
     else:
-        tau_nm = 0          (from the first cycle after the timeout; the controller is skipped)
-    driver.write(tau_nm); driver.advance(period_s) (simulated devices only)
+        tau_nm = 0          (from the first cycle after the timeout; the controller only observes)
+    applied = driver.write(tau_nm); port_controller.applied(applied)
+    driver.advance(period_s) (simulated devices only)
 
 Unlike the hand node the last command is re-applied every cycle (a torque, not a target),
-through the port controller, which must see every cycle to observe the port energy.
+through the port controller, which sees every cycle and is told the torque really applied
+(clipped by the driver, zeroed when stale or refused), so its observed energy stays exact.
 """
 
 from __future__ import annotations
@@ -36,8 +38,14 @@ from teleop.nodes.node import Bus, DeviceNode, JointCommandInbox, JointStatePubl
 
 
 class PortController(Protocol):
-    def filter(self, motor_velocity_rad_s: np.ndarray, torque_nm: np.ndarray, dt_s: float) -> np.ndarray:
-        """Torques to apply (5,) [N m] from port velocities (5,) [rad/s] and commands (5,) [N m]."""
+    def filter(self, motor_position_rad: np.ndarray, torque_nm: np.ndarray, dt_s: float) -> np.ndarray:
+        """Torques to apply (5,) [N m] from actuator angles (5,) [rad] and commands (5,) [N m]."""
+
+    def observe(self, motor_position_rad: np.ndarray, dt_s: float) -> None:
+        """A cycle without a command: book the port's last step only."""
+
+    def applied(self, torque_nm: np.ndarray) -> None:
+        """The torques the driver really applied this cycle (5,) [N m]."""
 
 
 @dataclass(frozen=True)
@@ -74,18 +82,22 @@ class ExoNode(DeviceNode):
         self.last_torque_nm = np.zeros(uhex.N_ACTUATORS)
 
     def _command(self, state, now_s: float) -> None:
-        if self.inbox.fresh():
-            tau_nm = self.inbox.latest[0]
-            if self.port_controller is not None:
-                try:
-                    tau_nm = self.port_controller.filter(state.motor_velocity_rad_s, tau_nm, self.period_s)
-                except TeleopError as exc:  # e.g. a non-finite encoder velocity: zero torque this cycle
-                    self.port_errors.reject("port_controller", str(exc))
-                    tau_nm = np.zeros(uhex.N_ACTUATORS)
-        else:
-            tau_nm = np.zeros(uhex.N_ACTUATORS)
-            self.stale_cycles += 1
+        port = self.port_controller
+        fresh = self.inbox.fresh()
+        tau_nm = self.inbox.latest[0] if fresh else np.zeros(uhex.N_ACTUATORS)
+        self.stale_cycles += int(not fresh)
+        if port is not None:
+            try:
+                if fresh:
+                    tau_nm = port.filter(state.motor_position_rad, tau_nm, self.period_s)
+                else:
+                    port.observe(state.motor_position_rad, self.period_s)
+            except TeleopError as exc:  # e.g. a non-finite encoder angle: zero torque this cycle
+                self.port_errors.reject("port_controller", str(exc))
+                tau_nm = np.zeros(uhex.N_ACTUATORS)
         applied = self.driver.write(ExoCommand(motor_torque_nm=tau_nm, stamp_s=now_s))
+        if port is not None:
+            port.applied(applied.values)
         self.clipped += int(applied.any_clipped)
         self.last_torque_nm = applied.values
 

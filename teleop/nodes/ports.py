@@ -35,12 +35,12 @@ class PassivityPort:
 
     @classmethod
     def build(cls, bus, clock: Clock, *, rate_hz: float, publish_hz: float, enabled: bool, actuator_limit_nm,
-              max_damping_nm_s_rad=()) -> "PassivityPort":
+              port_mass_nm_s_rad=()) -> "PassivityPort":
         """A port for an exo node at ``rate_hz`` publishing at ``publish_hz``; the actuator
-        limits are the passivity controller's saturation; ``max_damping_nm_s_rad``: one cap
-        or one per port (empty: the ``PassivityConfig`` default)."""
-        caps = tuple(float(x) for x in np.atleast_1d(max_damping_nm_s_rad))
-        extra = {"max_damping_nm_s_rad": caps if len(caps) > 1 else caps[0]} if caps else {}
+        limits are the passivity controller's saturation; ``port_mass_nm_s_rad``: the optional
+        configured port mass, one or one per port (empty: none, identified online only)."""
+        masses = tuple(float(x) for x in np.atleast_1d(port_mass_nm_s_rad))
+        extra = {"port_mass_nm_s_rad": masses if len(masses) > 1 else masses[0]} if masses else {}
         pc = PassivityConfig(enabled=enabled, torque_limit_nm=tuple(float(x) for x in actuator_limit_nm), **extra)
         every = every_n_cycles(rate_hz, publish_hz, "passivity port")
         return cls(PassivityController(1.0 / rate_hz, uhex.N_ACTUATORS, pc), bus, clock, every)
@@ -50,21 +50,33 @@ class PassivityPort:
         return {"enabled": c.config.enabled, "calls": self.calls,
                 "min_energy_mj": [round(float(e) * 1e3, 4) for e in self.min_energy_j],
                 "energy_mj": [round(float(e) * 1e3, 4) for e in c.energy_j],
-                "dissipated_mj": [round(float(e) * 1e3, 4) for e in c.dissipated_j],
+                "forfeited_mj": [round(float(e) * 1e3, 4) for e in c.forfeited_j],
+                "port_mass_nm_s_rad": [round(float(1.0 / k), 5) for k in c.kappa],
                 "max_alpha_nm_s_rad": [round(float(a), 5) for a in self.max_alpha],
                 "reduced_steps": [int(n) for n in self.reduced_steps]}
 
-    def filter(self, motor_velocity_rad_s, torque_nm, dt_s: float) -> np.ndarray:
-        tau_nm = self.controller.filter(motor_velocity_rad_s, torque_nm, dt_s)
+    def filter(self, motor_position_rad, torque_nm, dt_s: float) -> np.ndarray:
+        tau_nm = self.controller.filter(motor_position_rad, torque_nm, dt_s)
         c = self.controller
-        np.minimum(self.min_energy_j, c.energy_j, out=self.min_energy_j)
         np.maximum(self.max_alpha, c.alpha, out=self.max_alpha)
         self.reduced_steps += c.reduced
+        self._after_cycle()
+        return tau_nm
+
+    def observe(self, motor_position_rad, dt_s: float) -> None:
+        self.controller.observe(motor_position_rad, dt_s)
+        self._after_cycle()
+
+    def applied(self, torque_nm) -> None:
+        self.controller.applied(torque_nm)
+
+    def _after_cycle(self) -> None:
+        c = self.controller
+        np.minimum(self.min_energy_j, c.energy_j, out=self.min_energy_j)
         if self._pub is not None and self.calls % self.publish_every == 0:
             self._pub.put(max(self.clock.now_s(), 0.0), position=c.energy_j, velocity=c.velocity_rad_s,
                           effort=c.alpha)
         self.calls += 1
-        return tau_nm
 
 
 # --------------------------------------------------------------------------- operator events
