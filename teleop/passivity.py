@@ -166,6 +166,8 @@ class PortObserver:
 
 #: force-reduction factors tried, 0 (damper only) to 1 (the full command), (33,)
 S_GRID = np.linspace(0.0, 1.0, 33)
+#: how much the force scale may rise per step (0 to 1 in four steps)
+S_RISE = 0.25
 #: the smallest port response kept [rad/s per N m] (an infinitely heavy port is not believed)
 KAPPA_MIN = 1e-3
 #: how fast the identified response may fall per step (a time constant of 1000 steps)
@@ -311,13 +313,15 @@ class PassivityController:
         return tau
 
     def _force_scale(self, tau1, alpha, v, budget_j, dt_s) -> np.ndarray:
-        """The largest ``s`` of ``S_GRID`` whose predicted step keeps the budget >= 0,
-        ``W - dt tau(s) v_next(s) >= 0`` with ``tau(s) = clip(s tau1 - alpha v)`` as applied;
-        where none does, the one predicting the most energy (``s = 0``: the damper only)."""
+        """The largest ``s`` of ``S_GRID``, at most ``S_RISE`` above the last one (a cut is
+        immediate, a recovery takes a few steps: no chatter between cut and full force), whose
+        predicted step keeps the budget >= 0, ``W - dt tau(s) v_next(s) >= 0`` with
+        ``tau(s) = clip(s tau1 - alpha v)`` as applied; where none does, the one predicting the
+        most energy (``s = 0``: the damper only)."""
         lim = self.torque_limit_nm[:, None]
         tau_s = np.clip(S_GRID[None, :] * tau1[:, None] - (alpha * v)[:, None], -lim, lim)
         e_pred = budget_j[:, None] - dt_s * tau_s * self.response.predicted_velocity(v, tau_s)
-        ok = e_pred >= 0.0
+        ok = (e_pred >= 0.0) & (S_GRID[None, :] <= self.force_scale[:, None] + S_RISE)
         last = S_GRID.size - 1
         best = np.where(ok.any(axis=1), last - np.argmax(ok[:, ::-1], axis=1), last - np.argmax(e_pred[:, ::-1], axis=1))
         return S_GRID[best]

@@ -4,10 +4,10 @@ Every limit of a device lives in one frozen dataclass whose defaults come from t
 facts in ``hardware`` (``HandLimits``, ``ExoLimits``); the guards enforce them in the hand
 and exo nodes on every cycle, whatever a command says:
 
-- hand (position-controlled): each channel target is clipped to the channel's range and
-  slewed at most ``velocity_max_rad_s * dt`` from the last target; a measured current
-  above ``current_max_a`` or an estimated torque above ``torque_max_nm`` for
-  ``fault_cycles`` cycles stops it.
+- hand (position-controlled): each channel target is clipped to the channel's range (and,
+  when ``target_slew_rad_s`` is finite, moves at most that fast from the last target); a
+  measured channel speed above ``velocity_max_rad_s``, a current above ``current_max_a`` or
+  an estimated torque above ``torque_max_nm`` for ``fault_cycles`` cycles stops it.
 - exo (torque-controlled): torques are clipped to ``torque_max_nm``, a torque that pushes
   an actuator further beyond its position range is zeroed, and an actuator faster than
   ``velocity_max_rad_s`` (a runaway) or a non-finite encoder stops it.
@@ -42,13 +42,15 @@ def _per_axis(value, n: int, name: str) -> np.ndarray:
 @dataclass(frozen=True)
 class HandLimits:
     """SVH channel limits (9,): ``position_min_rad`` / ``position_max_rad`` (the channel ranges
-    of ``hardware.svh``), ``velocity_max_rad_s`` target slew (5 rad/s), ``current_max_a``
+    of ``hardware.svh``), ``velocity_max_rad_s`` measured speed (20 rad/s: faster is a fault),
+    ``target_slew_rad_s`` (inf: the teleop mapping already slews at 4 rad/s), ``current_max_a``
     (the firmware 2.3 limits), ``torque_max_nm`` (torque constant x current limit),
     ``fault_cycles`` (cycles over a limit before it stops, 5)."""
 
     position_min_rad: tuple = tuple(svh.CHANNEL_LOWER_RAD)
     position_max_rad: tuple = tuple(svh.CHANNEL_UPPER_RAD)
-    velocity_max_rad_s: float | tuple = 5.0
+    velocity_max_rad_s: float | tuple = 20.0
+    target_slew_rad_s: float | tuple = np.inf
     current_max_a: tuple = tuple(svh.CURRENT_LIMIT_A)
     torque_max_nm: tuple = tuple(svh.CURRENT_LIMIT_A * svh.TORQUE_CONSTANT_NM_PER_A)
     fault_cycles: int = 5
@@ -124,16 +126,18 @@ class _Edge:
 class HandGuard:
     """Enforces ``HandLimits`` on the hand node's targets and watches its currents."""
 
-    def __init__(self, limits: HandLimits | None = None, dt_s: float = 1e-3) -> None:
+    def __init__(self, limits: HandLimits | None = None) -> None:
         n, lim = svh.N_CHANNELS, limits or HandLimits()
-        self.limits, self.dt_s = lim, float(dt_s)
+        self.limits = lim
         self.lower = _per_axis(lim.position_min_rad, n, "HandLimits.position_min_rad")
         self.upper = _per_axis(lim.position_max_rad, n, "HandLimits.position_max_rad")
-        self.slew = _per_axis(lim.velocity_max_rad_s, n, "HandLimits.velocity_max_rad_s") * self.dt_s
+        self.speed = _per_axis(lim.velocity_max_rad_s, n, "HandLimits.velocity_max_rad_s")
+        self.slew = _per_axis(lim.target_slew_rad_s, n, "HandLimits.target_slew_rad_s")
         self.current = _per_axis(lim.current_max_a, n, "HandLimits.current_max_a")
         self.torque = _per_axis(lim.torque_max_nm, n, "HandLimits.torque_max_nm")
         self.estop = EStop("hand")
         self.last_target_rad: np.ndarray | None = None
+        self._last_s: float | None = None
         self._clip, self._slew = _Edge("hand", "position_limit"), _Edge("hand", "velocity_limit")
         self._over = np.zeros(n, dtype=int)
 
@@ -144,10 +148,13 @@ class HandGuard:
             return self.last_target_rad, []
         req = np.asarray(requested_rad, dtype=float)
         clipped = np.clip(req, self.lower, self.upper)
-        start = np.asarray(measured_rad, dtype=float) if self.last_target_rad is None else self.last_target_rad
-        target = start + np.clip(clipped - start, -self.slew, self.slew)
+        target = clipped
+        if np.any(np.isfinite(self.slew)):
+            start = np.asarray(measured_rad, dtype=float) if self.last_target_rad is None else self.last_target_rad
+            step = self.slew * (0.0 if self._last_s is None else max(stamp_s - self._last_s, 0.0))
+            target = start + np.clip(clipped - start, -step, step)
         events = self._clip.update(clipped != req, stamp_s) + self._slew.update(target != clipped, stamp_s)
-        self.last_target_rad = target
+        self.last_target_rad, self._last_s = target, stamp_s
         return target, events
 
     def freeze(self, measured_rad) -> np.ndarray:
@@ -155,13 +162,15 @@ class HandGuard:
         self.last_target_rad = np.clip(np.asarray(measured_rad, dtype=float), self.lower, self.upper)
         return self.last_target_rad
 
-    def check(self, current_a, torque_nm, stamp_s: float) -> list[dict]:
-        """A current or torque over its limit for ``fault_cycles`` cycles latches the e-stop."""
-        over = (np.abs(current_a) > self.current) | (np.abs(torque_nm) > self.torque)
+    def check(self, velocity_rad_s, current_a, torque_nm, stamp_s: float) -> list[dict]:
+        """A speed, current or torque over its limit (or not finite) for ``fault_cycles``
+        cycles latches the e-stop."""
+        v, i, t = (np.asarray(x, dtype=float) for x in (velocity_rad_s, current_a, torque_nm))
+        over = ~((np.abs(v) <= self.speed) & (np.abs(i) <= self.current) & (np.abs(t) <= self.torque))
         self._over = np.where(over, self._over + 1, 0)
         if np.any(self._over >= self.limits.fault_cycles):
             axes = np.flatnonzero(self._over >= self.limits.fault_cycles).tolist()
-            event = self.estop.trigger(stamp_s, "hand", f"current/torque over the limit on channels {axes}")
+            event = self.estop.trigger(stamp_s, "hand", f"speed/current/torque over the limit on channels {axes}")
             return [event] if event else []
         return []
 

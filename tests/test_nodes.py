@@ -16,6 +16,7 @@ from hardware.types import Applied, ExoState, HandState, check_exo_torques, chec
 from teleop.bus import codec, topics
 from teleop.bus import LocalBus
 from teleop.errors import TeleopError
+from teleop.safety import ExoLimits
 from teleop.nodes import ExoNode, ExoNodeConfig, HandNode, HandNodeConfig
 from teleop.runner import run_lockstep, run_realtime, schedule
 
@@ -218,7 +219,8 @@ def test_real_sim_hand_in_lockstep_follows_commands_and_publishes_object_pose():
 def test_exo_node_applies_commands_through_port_controller_and_zeroes_when_stale():
     clock, bus = SimClock(), LocalBus()
     drv, pc = ExoTestDouble(clock), HalvingPortController()
-    node = ExoNode(drv, bus, clock, ExoNodeConfig(command_timeout_s=0.0505), port_controller=pc)
+    node = ExoNode(drv, bus, clock, ExoNodeConfig(command_timeout_s=0.0505), port_controller=pc,
+                   limits=ExoLimits(torque_max_nm=(0.5,) * 5))
     got = record(bus, "exograsp/exo/*")
     node.step()
     assert drv.torques[-1].tolist() == [0.0] * 5  # no command yet: zero torque
@@ -249,8 +251,9 @@ def test_exo_node_applies_commands_through_port_controller_and_zeroes_when_stale
 
 
 def test_exo_node_survives_a_non_finite_encoder_angle_with_zero_torque():
-    """Fault injection: the real passivity controller refuses a NaN encoder angle; the 1 kHz
-    node keeps running, applies zero torque that cycle and counts it."""
+    """Fault injection: a NaN encoder angle. The passivity controller refuses it (counted), the
+    safety guard latches the e-stop (an encoder fault), the 1 kHz node keeps running with zero
+    torque and applies torque again only after an explicit reset."""
     from teleop.passivity import PassivityController
 
     class NanVelocityExo(ExoTestDouble):
@@ -269,8 +272,14 @@ def test_exo_node_survives_a_non_finite_encoder_angle_with_zero_torque():
         clock.advance_s(0.001)
         node.step()
     assert node.counters()["port_errors"] == 1
-    assert drv.torques[10].tolist() == [0.0] * 5  # the faulty cycle
-    assert np.all(np.abs(drv.torques[11]) > 0) and np.all(np.abs(drv.torques[-1]) > 0)  # and after it, torque again
+    assert np.all(np.abs(drv.torques[9]) > 0)  # torque before the fault
+    assert all(t.tolist() == [0.0] * 5 for t in drv.torques[10:])  # the faulty cycle and after: stopped
+    assert node.counters()["estop_latched"] == 1 and node.safety.published[0]["reason"] == "non-finite encoder reading"
+    bus.publisher(topics.ESTOP).put(codec.json_payload({"action": "reset", "source": "test"}))
+    for _ in range(5):
+        clock.advance_s(0.001)
+        node.step()
+    assert np.all(np.abs(drv.torques[-1]) > 0)  # torque again after the reset
     node.close()
 
 

@@ -10,28 +10,35 @@ from teleop.safety import EStop, ExoGuard, ExoLimits, HandGuard, HandLimits
 
 
 def test_hand_targets_are_clipped_and_slewed_whatever_the_command():
-    guard = HandGuard(HandLimits(velocity_max_rad_s=2.0), dt_s=1e-3)
+    guard = HandGuard(HandLimits(target_slew_rad_s=2.0))
     here = np.full(svh.N_CHANNELS, 0.3)
-    target, events = guard.target(np.full(svh.N_CHANNELS, 5.0), here, 0.0)  # far out of range
-    np.testing.assert_allclose(target, here + 2e-3)  # one slew step from where the hand is
-    assert {e["action"] for e in events} == {"position_limit", "velocity_limit"}
-    assert all(e["state"] == "start" for e in events)
+    target, events = guard.target(np.full(svh.N_CHANNELS, 5.0), here, -1e-3)  # far out of range
+    np.testing.assert_allclose(target, here)  # the first target: where the hand is
+    assert {(e["action"], e["state"]) for e in events} == {("position_limit", "start"), ("velocity_limit", "start")}
+    target, events = guard.target(np.full(svh.N_CHANNELS, 5.0), here, 0.0)
+    np.testing.assert_allclose(target, here + 2e-3)  # one slew step (2 rad/s for 1 ms)
+    assert events == []  # still limited: reported once, when it started
     for i in range(2000):
         target, events = guard.target(np.full(svh.N_CHANNELS, 5.0), here, 1e-3 * i)
         assert events == [] or all(e["state"] == "end" for e in events)
     np.testing.assert_allclose(target, svh.CHANNEL_UPPER_RAD)  # reached the range, never beyond
     target, events = guard.target(svh.CHANNEL_UPPER_RAD - 1e-3, here, 3.0)  # in range, within a slew step
     assert {(e["action"], e["state"]) for e in events} == {("position_limit", "end")}
-    assert events[0]["cycles"] == 2001
+    assert events[0]["cycles"] == 2002
+    free = HandGuard()  # the default: clipped to the ranges, no slew
+    np.testing.assert_allclose(free.target(np.full(9, 5.0), here, 0.0)[0], svh.CHANNEL_UPPER_RAD)
 
 
 def test_hand_overcurrent_for_fault_cycles_latches_the_estop():
     guard = HandGuard(HandLimits(fault_cycles=3))
     current = np.zeros(svh.N_CHANNELS)
     current[2] = 1.1 * svh.CURRENT_LIMIT_A[2]
-    assert guard.check(current, np.zeros(9), 0.0) == [] and guard.check(current, np.zeros(9), 0.001) == []
-    (event,) = guard.check(current, np.zeros(9), 0.002)
+    still = np.zeros(svh.N_CHANNELS)
+    assert guard.check(still, current, still, 0.0) == [] and guard.check(still, current, still, 0.001) == []
+    (event,) = guard.check(still, current, still, 0.002)
     assert event["action"] == "estop" and "[2]" in event["reason"] and guard.estop.latched
+    fast = HandGuard(HandLimits(fault_cycles=1))
+    assert fast.check(np.full(9, 25.0), still, still, 0.0)[0]["action"] == "estop"  # a runaway channel
     frozen = guard.freeze(np.full(9, 0.2))
     target, _ = guard.target(np.full(9, 0.9), np.full(9, 0.25), 0.003)
     np.testing.assert_array_equal(target, frozen)  # latched: the hand holds where it was

@@ -11,6 +11,8 @@ The QoS follows what each topic is for (``docs/bus.md`` gives the reasons):
   drop, batched, ``DATA``: for recording and plots, never in the way of the loop.
 - **events** (episode markers): reliable, congestion *block*, ``DATA_HIGH``: rare and each
   one matters to the recording.
+- **e-stop**: reliable, congestion *block*, ``express``, ``REAL_TIME``: rare, and never
+  dropped or delayed behind other traffic.
 
 ``priority`` is the name of a ``zenoh.Priority`` member, so this module does not import Zenoh.
 """
@@ -35,6 +37,7 @@ RENDERING = "exograsp/teleop/rendering"
 FEEDBACK = "exograsp/teleop/feedback"
 STATUS = "exograsp/teleop/status"
 EVENTS = "exograsp/session/events"
+ESTOP = "exograsp/safety/estop"
 OBJECT_POSE = "exograsp/sim/object_pose"
 WRIST_POSE = "exograsp/sim/wrist_pose"
 
@@ -63,6 +66,7 @@ _COMMAND = dict(reliable=True, congestion_block=False, priority="REAL_TIME", exp
 _LOOP_STATE = dict(reliable=False, congestion_block=False, priority="INTERACTIVE_HIGH", express=True)
 _MONITOR = dict(reliable=False, congestion_block=False, priority="DATA", express=False)
 _EVENT = dict(reliable=True, congestion_block=True, priority="DATA_HIGH", express=False)
+_ESTOP = dict(reliable=True, congestion_block=True, priority="REAL_TIME", express=True)
 
 #: QoS of keys that are not in ``TOPICS`` (tools' own topics): reliable, drop, ``DATA``.
 DEFAULT_QOS = dict(reliable=True, congestion_block=False, priority="DATA", express=False)
@@ -101,6 +105,9 @@ _SPECS = (
               "teleop status, one JSON object (counters, phase, rates)", **_MONITOR),
     TopicSpec(EVENTS, STRING, 0.0,
               'session events, one JSON object {"kind", "stamp_s", "episode", ...}', **_EVENT),
+    TopicSpec(ESTOP, STRING, 0.0,
+              'e-stop, one JSON object {"action": "stop" | "reset", "source", "reason"}; latched in the '
+              "hand and exo nodes until a reset", **_ESTOP),
     TopicSpec(OBJECT_POSE, POSE_STAMPED, STATE_RATE_HZ,
               "simulated object pose in the world frame [m]", **_MONITOR),
     TopicSpec(WRIST_POSE, POSE_STAMPED, STATE_RATE_HZ,

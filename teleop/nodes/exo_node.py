@@ -10,12 +10,16 @@ Each cycle (``rate_hz``, 1 kHz by default)::
         (zero torque, counted in port_errors, when the controller refuses its input)
     else:
         tau_nm = 0          (from the first cycle after the timeout; the controller only observes)
+    apply queued e-stop messages; tau_nm = ExoGuard(tau_nm): clipped to the torque limits, no
+    push beyond an actuator's range, zero while the e-stop is latched (a runaway actuator or a
+    non-finite encoder latches it; it holds until an explicit reset)
     applied = driver.write(tau_nm); port_controller.applied(applied)
     driver.advance(period_s) (simulated devices only)
 
 Unlike the hand node the last command is re-applied every cycle (a torque, not a target),
 through the port controller, which sees every cycle and is told the torque really applied
-(clipped by the driver, zeroed when stale or refused), so its observed energy stays exact.
+(clipped by the driver, zeroed when stale, refused or stopped), so its observed energy stays
+exact. Every safety action is an event on EVENTS (``kind: "safety"``).
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ from hardware.types import ExoCommand
 from teleop.bus import codec, topics
 from teleop.errors import TeleopError
 from teleop.nodes.node import Bus, DeviceNode, JointCommandInbox, JointStatePublisher, config_from_toml
+from teleop.nodes.safety_link import SafetyLink
+from teleop.safety import ExoGuard, ExoLimits
 
 
 class PortController(Protocol):
@@ -69,8 +75,10 @@ class ExoNode(DeviceNode):
     name = "exo"
 
     def __init__(self, driver: ExoDriver, bus: Bus, clock: Clock, config: ExoNodeConfig | None = None,
-                 port_controller: PortController | None = None) -> None:
+                 port_controller: PortController | None = None, limits: ExoLimits | None = None) -> None:
         super().__init__(driver, bus, clock, config or ExoNodeConfig())
+        self.guard = ExoGuard(limits)
+        self.safety = SafetyLink(bus, self.guard.estop, clock, logging.getLogger("teleop.exo_node.safety"))
         self.port_controller = port_controller
         self.joints = JointStatePublisher(bus, topics.EXO_JOINT_STATES, uhex.JOINT_FULL_NAMES)
         self.motors = JointStatePublisher(bus, topics.EXO_MOTOR_STATES, uhex.ACTUATOR_FULL_NAMES)
@@ -82,6 +90,7 @@ class ExoNode(DeviceNode):
         self.last_torque_nm = np.zeros(uhex.N_ACTUATORS)
 
     def _command(self, state, now_s: float) -> None:
+        self.safety.poll()
         port = self.port_controller
         fresh = self.inbox.fresh()
         tau_nm = self.inbox.latest[0] if fresh else np.zeros(uhex.N_ACTUATORS)
@@ -95,10 +104,12 @@ class ExoNode(DeviceNode):
             except TeleopError as exc:  # e.g. a non-finite encoder angle: zero torque this cycle
                 self.port_errors.reject("port_controller", str(exc))
                 tau_nm = np.zeros(uhex.N_ACTUATORS)
-        applied = self.driver.write(ExoCommand(motor_torque_nm=tau_nm, stamp_s=now_s))
+        safe_nm, events = self.guard.torque_nm(tau_nm, state.motor_position_rad, state.motor_velocity_rad_s, now_s)
+        self.safety.publish(events)
+        applied = self.driver.write(ExoCommand(motor_torque_nm=safe_nm, stamp_s=now_s))
         if port is not None:
             port.applied(applied.values)
-        self.clipped += int(applied.any_clipped)
+        self.clipped += int(applied.any_clipped or bool(np.any(np.abs(tau_nm) > self.guard.torque)))
         self.last_torque_nm = applied.values
 
     def _publish(self, s) -> None:
@@ -114,10 +125,14 @@ class ExoNode(DeviceNode):
             "torques_clipped": self.clipped,
             "port_errors": self.port_errors.total,
             "stale_cycles": self.stale_cycles,
+            "estops": self.guard.estop.stops,
+            "estop_latched": int(self.guard.estop.latched),
+            "safety_rejected": self.safety.rejects.total,
         }
 
     def close(self) -> None:
         self.inbox.close()
+        self.safety.close()
         try:  # leave the operator's hand free
             if self.driver.state is DriverState.READY:
                 self.driver.write(ExoCommand(motor_torque_nm=np.zeros(uhex.N_ACTUATORS), stamp_s=self.clock.now_s()))

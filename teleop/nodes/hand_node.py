@@ -5,12 +5,18 @@ Each cycle (``rate_hz``, 1 kHz by default)::
     state = driver.read()
     every rate_hz/publish_hz cycles: publish HAND_CHANNEL_STATES, HAND_JOINT_STATES
                                      (and OBJECT_POSE, WRIST_POSE for a simulated scene)
-    if a new valid HAND_COMMANDS arrived within command_timeout_s: driver.write(targets)
+    apply queued e-stop messages (exograsp/safety/estop); watch speeds, currents, torques (HandLimits)
+    if the e-stop is latched: hold the position the hand had when it latched (written once),
+                              commands are ignored until an explicit reset
+    elif a new valid HAND_COMMANDS arrived within command_timeout_s:
+        driver.write(targets clipped to the ranges, teleop.safety.HandGuard)
     else: nothing is written, the hand holds the last target it was given
     driver.advance(period_s)            (simulated devices only)
 
+Every safety action is an event on EVENTS (``kind: "safety"``).
+
 Commands: ``position`` holds the 9 channel targets [rad] (``names`` empty or the channel
-names in any order); out-of-range targets are clipped by the driver and counted.
+names in any order); out-of-range targets are clipped by the safety guard and counted.
 """
 
 from __future__ import annotations
@@ -28,6 +34,8 @@ from hardware.types import HandCommand
 
 from teleop.bus import codec, topics
 from teleop.nodes.node import Bus, DeviceNode, JointCommandInbox, JointStatePublisher, config_from_toml
+from teleop.nodes.safety_link import SafetyLink
+from teleop.safety import HandGuard, HandLimits
 
 log = logging.getLogger(__name__)
 
@@ -57,8 +65,12 @@ class HandNode(DeviceNode):
 
     name = "hand"
 
-    def __init__(self, driver: HandDriver, bus: Bus, clock: Clock, config: HandNodeConfig | None = None) -> None:
+    def __init__(self, driver: HandDriver, bus: Bus, clock: Clock, config: HandNodeConfig | None = None,
+                 limits: HandLimits | None = None) -> None:
         super().__init__(driver, bus, clock, config or HandNodeConfig())
+        self.guard = HandGuard(limits)
+        self.safety = SafetyLink(bus, self.guard.estop, clock, logging.getLogger("teleop.hand_node.safety"))
+        self._frozen = False
         self.channels = JointStatePublisher(bus, topics.HAND_CHANNEL_STATES, svh.CHANNEL_FULL_NAMES)
         self.joints = JointStatePublisher(bus, topics.HAND_JOINT_STATES, svh.JOINT_FULL_NAMES)
         self.inbox = JointCommandInbox(bus, topics.HAND_COMMANDS, svh.CHANNEL_FULL_NAMES, "position", clock,
@@ -70,16 +82,31 @@ class HandNode(DeviceNode):
         self.last_target_rad: np.ndarray | None = None
 
     def _command(self, state, now_s: float) -> None:
+        self.safety.poll()
+        self.safety.publish(self.guard.check(state.channel_velocity_rad_s, state.channel_current_a,
+                                             state.channel_torque_nm, now_s))
+        if self.guard.estop.latched:
+            if not self._frozen:  # hold where the hand is now; ignore commands until a reset
+                self._write(self.guard.freeze(state.channel_position_rad), now_s)
+                self._frozen = True
+            self._applied_seq = self.inbox.latest[2] if self.inbox.latest else 0
+            return
+        self._frozen = False
         if not self.inbox.fresh():
             self.stale_cycles += 1  # hold: the hand keeps the last target it was given
             return
         target, _, seq = self.inbox.latest
         if seq != self._applied_seq:
-            applied = self.driver.write(HandCommand(channel_target_rad=target, stamp_s=now_s))
+            safe, events = self.guard.target(target, state.channel_position_rad, now_s)
+            self.safety.publish(events)
+            self.clipped += int(np.any(safe != target))
+            self._write(safe, now_s)
             self._applied_seq = seq
             self.applied += 1
-            self.clipped += int(applied.any_clipped)
-            self.last_target_rad = applied.values
+
+    def _write(self, target_rad, now_s: float) -> None:
+        applied = self.driver.write(HandCommand(channel_target_rad=target_rad, stamp_s=now_s))
+        self.last_target_rad = applied.values
 
     def _publish(self, s) -> None:
         t = s.stamp_s
@@ -116,8 +143,12 @@ class HandNode(DeviceNode):
             "commands_clipped": self.clipped,
             "commands_rejected": self.inbox.rejects.total,
             "stale_cycles": self.stale_cycles,
+            "estops": self.guard.estop.stops,
+            "estop_latched": int(self.guard.estop.latched),
+            "safety_rejected": self.safety.rejects.total,
         }
 
     def close(self) -> None:
         self.inbox.close()
+        self.safety.close()
         self.driver.disconnect()
