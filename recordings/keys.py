@@ -9,6 +9,9 @@ e      ``episode_stop`` with outcome ``success``
 f      ``episode_stop`` with outcome ``failure``
 d      ``discard`` the current (or last) episode
 r      ``redo``: discard this attempt, then ``episode_start`` again
+x      **e-stop**: ``{"action": "stop"}`` on ``exograsp/safety/estop`` (the hand freezes,
+       the exo torques go to zero, latched) and an ``estop`` event
+z      ``{"action": "reset"}`` on ``exograsp/safety/estop``: release the e-stop, ``estop_reset``
 =====  ===========================================================
 
 ``KeyEvents`` maps keys to events and publishes them (pure: testable without a terminal);
@@ -24,7 +27,8 @@ import sys
 import threading
 from typing import Callable
 
-KEY_HELP = "s=start  m=mark stable grasp  e=end (success)  f=end (failure)  d=discard  r=redo"
+KEY_HELP = ("s=start  m=mark stable grasp  e=end (success)  f=end (failure)  d=discard  r=redo  "
+            "x=E-STOP  z=reset e-stop")
 
 
 class KeyEvents:
@@ -36,6 +40,7 @@ class KeyEvents:
 
         self._codec = codec
         self._publisher = bus.publisher(topics.EVENTS)
+        self._estop = bus.publisher(topics.ESTOP)
         self._clock = clock
         self.label = label
         self.episode = first_episode - 1  # number of the current episode
@@ -72,6 +77,10 @@ class KeyEvents:
             return [self._publish("discard")]
         if key == "r":
             return [self._publish("redo"), self._start()]
+        if key in ("x", "z"):
+            action = "stop" if key == "x" else "reset"
+            self._estop.put(self._codec.json_payload({"action": action, "source": "key", "reason": "operator key"}))
+            return [self._publish("estop" if key == "x" else "estop_reset", source="key")]
         return []
 
 
