@@ -45,6 +45,8 @@ def _teleop_options(sp) -> None:
     sp.add_argument("--feedback-gain", type=float, default=None, help="scale of the force reflection gains (1.0)")
     sp.add_argument("--no-feedback", action="store_true", help="send hand commands only, zero exo torques")
     sp.add_argument("--feedback-delay-ms", type=float, default=None, help="inject a delay on the force path [ms]")
+    sp.add_argument("--packet-loss", type=float, default=None, metavar="P",
+                      help="drop each force-path packet with probability P (0 <= P < 1; default 0)")
 
 
 def teleop_config_from_args(args):
@@ -53,7 +55,8 @@ def teleop_config_from_args(args):
     config = TeleopNodeConfig.from_toml(args.config) if args.config else TeleopNodeConfig()
     delay_s = None if args.feedback_delay_ms is None else args.feedback_delay_ms * 1e-3
     return with_overrides(config, rate_hz=args.rate_hz, feedback_gain=args.feedback_gain,
-                          feedback=False if args.no_feedback else None, feedback_delay_s=delay_s)
+                          feedback=False if args.no_feedback else None, feedback_delay_s=delay_s,
+                          feedback_loss=args.packet_loss)
 
 
 def run_teleop_node(args) -> int:

@@ -23,8 +23,9 @@ fades in over ``feedback_ramp_s``, so the hand's catching-up currents are not re
 as contact forces. A failing force path (e.g. a linkage pose without closure) zeroes the
 feedback of that cycle and is counted (``law_errors``); the node keeps running.
 
-``feedback_delay_s`` delays the force path (a FIFO of actuator commands), to study the
-stability of the loop under a communication delay.
+``feedback_delay_s`` delays the force path (a FIFO of actuator commands) and
+``feedback_loss`` drops its packets at random, to study the stability of the loop under a
+delayed, lossy link.
 """
 
 from __future__ import annotations
@@ -62,6 +63,8 @@ class TeleopNodeConfig:
     - ``feedback_gain``: scale on every reflection gain (1.0 = the law's gains); applied
       by ``TeleopLaws.default(feedback_gain=...)``.
     - ``feedback_delay_s``: injected delay of the force path (0).
+    - ``feedback_loss``: probability that one cycle's force-path packet is lost (0; the
+      exo keeps the last one that arrived), drawn from ``feedback_loss_seed`` (0).
     - ``feedback_ramp_s``: after start-up and after every watchdog recovery the feedback
       fades in linearly over this time (1 s): the hand is still catching up with the
       operator then, and its tracking currents are not contact forces.
@@ -77,6 +80,8 @@ class TeleopNodeConfig:
     feedback: bool = True
     feedback_gain: float = 1.0
     feedback_delay_s: float = 0.0
+    feedback_loss: float = 0.0
+    feedback_loss_seed: int = 0
     feedback_ramp_s: float = 1.0
     overrun_factor: float = 1.5
     latency_window: int = 1000
@@ -93,6 +98,8 @@ class TeleopNodeConfig:
             raise TeleopConfigError(f"TeleopNodeConfig.feedback_ramp_s: expected >= 0 s, got {self.feedback_ramp_s!r}")
         if not self.feedback_delay_s >= 0:
             raise TeleopConfigError(f"TeleopNodeConfig.feedback_delay_s: expected >= 0 s, got {self.feedback_delay_s!r}")
+        if not 0 <= self.feedback_loss < 1:
+            raise TeleopConfigError(f"TeleopNodeConfig.feedback_loss: expected 0 <= p < 1, got {self.feedback_loss!r}")
 
     @classmethod
     def from_dict(cls, data: dict) -> "TeleopNodeConfig":
@@ -195,6 +202,8 @@ class TeleopNode(Node):
         self._delay_line: deque = deque()
         self._zero5, self._zero14 = np.zeros(uhex.N_ACTUATORS), np.zeros(uhex.N_JOINTS)
         self._delay_out = (self._zero14, self._zero5, self._zero5)
+        self._loss_rng = np.random.default_rng(c.feedback_loss_seed)
+        self.feedback_lost = 0
         #: The last hand target computed from fresh data (None before the first).
         self.last_safe_target_rad: np.ndarray | None = None
         self.hand_command_state = "waiting"  # waiting | tracking | held
@@ -264,8 +273,11 @@ class TeleopNode(Node):
             out = (self._zero14, self._zero5, self._zero5)
             self._delay_line.clear()
             self._delay_out = out
+        lost = self.config.feedback_loss > 0 and self._loss_rng.random() < self.config.feedback_loss
+        self.feedback_lost += int(lost)
         self.tau_operator_nm, self.tau_actuator_nm, self.rendering_error_nm = out
-        self.motor_commands.put(now_s, effort=self.tau_actuator_nm)
+        if not lost:  # a lost force packet: the exo re-applies the last one it got
+            self.motor_commands.put(now_s, effort=self.tau_actuator_nm)
         self.feedback.put(now_s, effort=self.tau_operator_nm)
         self.rendering.put(now_s, position=self.rendering_error_nm, effort=self.tau_actuator_nm)
         self._compute_s.append(self._timer() - t0)
