@@ -98,7 +98,7 @@ def table() -> str:
         for loss in LOSSES:
             m = (D_MS == d) & (LOSS == loss)
             cells = [f"{d:.0f} ms", f"{loss:.0%}", f"{off.e_true_j.min(axis=0)[m].min():.2f}"]
-            cells += [f"{run(n).e_true_j.min(axis=0)[m].min() * 1e3:.3f}" for n in names]
+            cells += [f"{run(n).e_true_j.min(axis=0)[m].min() * 1e3:+.4f}" for n in names]
             rows.append("| " + " | ".join(cells) + " |")
     rows += ["", "| inertia | " + " | ".join(f"{d:.0f} ms" for d in DELAYS_MS) + " |", "|---" * (1 + DELAYS_MS.size) + "|"]
     past, frac = felt(run("one-port"), off)
