@@ -23,7 +23,7 @@ from pathlib import Path
 
 from exograsp import sim_scenario
 from exograsp.sim_scenario import sim_damping_caps, sim_hand_factory, virtual_calibration  # noqa: F401 (re-exported)
-from exograsp import node_cli
+from exograsp import node_cli, teleop_cli
 from teleop.errors import TeleopError
 
 
@@ -52,9 +52,7 @@ def register(subparsers) -> None:
     p.add_argument("--rate-hz", type=float, default=None, help="teleop loop rate [Hz] (default 100)")
     p.add_argument("--feedback-gain", type=float, default=None, help="scale of the force reflection gains (1.0)")
     p.add_argument("--no-feedback", action="store_true", help="position teleoperation only, no force feedback")
-    p.add_argument("--feedback-delay-ms", type=float, default=None, help="inject a delay on the force path [ms]")
-    p.add_argument("--packet-loss", type=float, default=None, metavar="P",
-                   help="drop each force-path packet with probability P (0 <= P < 1; default 0)")
+    teleop_cli.add_link_options(p)
     p.add_argument("--no-passivity", action="store_true", help="no passivity damping at the exo motors")
     p.add_argument("--no-record", action="store_true", help="do not write a recording")
     p.add_argument("--json", action="store_true", help="print the final summary as one JSON line")
@@ -109,10 +107,8 @@ def session_config_from_args(args):
         "passivity": False if args.no_passivity else None,
     }
     config = replace(config, **{k: v for k, v in overrides.items() if v is not None})
-    delay_s = None if args.feedback_delay_ms is None else args.feedback_delay_ms * 1e-3
     teleop = with_overrides(config.teleop, rate_hz=args.rate_hz, feedback_gain=args.feedback_gain,
-                            feedback=False if args.no_feedback else None, feedback_delay_s=delay_s,
-                            feedback_loss=args.packet_loss)
+                            feedback=False if args.no_feedback else None, **teleop_cli.link_overrides(args))
     return replace(config, teleop=teleop)
 
 

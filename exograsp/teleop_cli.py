@@ -44,19 +44,28 @@ def _teleop_options(sp) -> None:
     sp.add_argument("--rate-hz", type=float, default=None, help="loop rate [Hz] (default 100, at most 1000)")
     sp.add_argument("--feedback-gain", type=float, default=None, help="scale of the force reflection gains (1.0)")
     sp.add_argument("--no-feedback", action="store_true", help="send hand commands only, zero exo torques")
-    sp.add_argument("--feedback-delay-ms", type=float, default=None, help="inject a delay on the force path [ms]")
-    sp.add_argument("--packet-loss", type=float, default=None, metavar="P",
-                      help="drop each force-path packet with probability P (0 <= P < 1; default 0)")
+    add_link_options(sp)
+
+
+def add_link_options(parser) -> None:
+    """``--feedback-delay-ms`` and ``--packet-loss``: a delayed, lossy force path (``link_overrides``)."""
+    parser.add_argument("--feedback-delay-ms", type=float, default=None, help="inject a delay on the force path [ms]")
+    parser.add_argument("--packet-loss", type=float, default=None, metavar="P",
+                        help="drop each force-path packet with probability P (0 <= P < 1; default 0)")
+
+
+def link_overrides(args) -> dict:
+    """``TeleopNodeConfig`` overrides of ``add_link_options`` (None: keep the config's)."""
+    delay_s = None if args.feedback_delay_ms is None else args.feedback_delay_ms * 1e-3
+    return {"feedback_delay_s": delay_s, "feedback_loss": args.packet_loss}
 
 
 def teleop_config_from_args(args):
     from teleop.teleop_node import TeleopNodeConfig, with_overrides
 
     config = TeleopNodeConfig.from_toml(args.config) if args.config else TeleopNodeConfig()
-    delay_s = None if args.feedback_delay_ms is None else args.feedback_delay_ms * 1e-3
     return with_overrides(config, rate_hz=args.rate_hz, feedback_gain=args.feedback_gain,
-                          feedback=False if args.no_feedback else None, feedback_delay_s=delay_s,
-                          feedback_loss=args.packet_loss)
+                          feedback=False if args.no_feedback else None, **link_overrides(args))
 
 
 def run_teleop_node(args) -> int:
