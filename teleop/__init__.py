@@ -1,5 +1,5 @@
 """The bilateral controller as pure laws (calibration, mapping, filter, force reflection,
-passivity, null-space), the nodes that wire them to the bus, and the bus contract
+passivity, null-space, safety limits), the nodes that wire them to the bus, and the bus contract
 (``teleop.bus``: topics, codec, Zenoh and local buses). Sessions (orchestration of the
 nodes, real time and lockstep) live in the app layer ``exograsp``."""
 
@@ -46,7 +46,16 @@ _LAZY: dict[str, str] = {
     "NullSpaceConfig": "teleop.nullspace",
     "PassivityController": "teleop.passivity",
     "PassivityConfig": "teleop.passivity",
+    "PortObserver": "teleop.passivity",
     "damping_cap_nm_s_rad": "teleop.passivity",
+    "TwoPortChannel": "teleop.passivity_twoport",
+    "MasterPort": "teleop.passivity_twoport",
+    "SlavePort": "teleop.passivity_twoport",
+    "HandLimits": "teleop.safety",
+    "ExoLimits": "teleop.safety",
+    "HandGuard": "teleop.safety",
+    "ExoGuard": "teleop.safety",
+    "EStop": "teleop.safety",
     "CalibrationError": "teleop.errors",
     "TeleopConfigError": "teleop.errors",
     "TeleopError": "teleop.errors",

@@ -1,50 +1,55 @@
-"""Model-free time-domain passivity observer and controller (PO/PC) on the actuator ports.
+"""Time-domain passivity observer and controller (PO/PC) on the actuator ports, with no
+configured model of the device, the operator or the remote side.
 
 Methods, with the literature's names:
 
 - **Passivity observer (PO)** and **passivity controller (PC)**, Hannaford & Ryu 2002
   ("Time-domain passivity control of haptic interfaces", IEEE T-RA 18(1)): the observer sums
-  the energy flowing into the network, the controller is a variable damper
-  ``alpha = -E / (dT v^2)`` that dissipates what the network generated. Neither needs a model
-  of the device, the operator or the remote environment.
-- **Energy-bounded command** (force reduction, as in the energy-bounding idea of Kim & Ryu
+  the energy flowing into the network; the controller is a variable damper
+  ``alpha = -E / (dT v^2)`` that dissipates what the network generated.
+- **Energy-bounded command** (force reduction, after the energy-bounding idea of Kim & Ryu
   2004, "Energy bounding algorithm based on passivity theorem for stable haptic interaction
-  control"): where the command would let the port deliver more energy than it has stored,
-  it is scaled down to what is stored; a zero torque is lossless, so this needs no model.
-- **Bounded energy credit** (our remedy for the PO's known "energy credit delays action"
-  problem, which Ryu, Preusche, Hannaford & Hirzinger 2005, "Time domain passivity control
-  with reference energy following", IEEE T-CST 13(5), addresses with a reference energy): the
-  energy the port may spend later is capped at ``credit_limit_j``, so dissipation earlier in a
-  session cannot fund a long active phase before the controller acts.
-- **Bursts of damping** (Ryu et al. 2005's other concern): the damper only repairs a deficit,
-  spread over ``repair_steps`` steps and capped at ``max_damping_nm_s_rad``.
+  control"): where the command would let the port deliver more than it has stored, it is
+  scaled down; a zero torque is lossless.
+- **Bounded energy credit**, our remedy for the PO's known "energy credit delays action"
+  (which Ryu, Preusche, Hannaford & Hirzinger 2005, "Time domain passivity control with
+  reference energy following", IEEE T-CST 13(5), answer with a reference energy): what a port
+  may spend later is capped at ``credit_limit_j``.
+- **Bursts of damping** (the same paper's other concern): the damper only repairs a deficit
+  and is capped at half the port's identified discrete mass; the force scale falls at once
+  but rises at most ``S_RISE`` per step.
+- **Port identification** (our choice): the one-step prediction the controller needs comes
+  from an ARX model fitted online to the observer's own data (``PortResponse``); a configured
+  port mass can only make it more cautious.
 - The two-port, time-delay version for the exo <-> hand channel is ``teleop.passivity_twoport``.
 
 Sign convention. ``tau`` is the torque the actuator applies to the operator and ``q`` the
 actuator angle, both positive in flexion; everything behind the actuator is the network, which
 absorbs ``-tau dq``. The actuator holds a torque over each step (zero-order hold), so from the
-encoder positions the observer is *exact*, no model and no velocity estimate involved::
+encoder angles the observer is *exact*::
 
-    e(n)  = -tau_held * (q(n) - q(n-1))          energy into the network over the last step [J]
+    e(n)  = -tau_held (q(n) - q(n-1))            energy into the network over the last step [J]
     E_in += max(e, 0),  E_out += max(-e, 0),  E = E_in - E_out    (the port energy, >= 0: passive)
 
 ``tau_held`` is what the actuator really applied (``applied``), so a clipped, zeroed (stale
 command, refused input, e-stop) or restarted output is booked as it was. The controller
-decides the next torque with the budget ``W`` (``E``, its credit capped; the two-port gives
-its own) and the only model-free estimate of the coming step, ``v = (q(n) - q(n-1)) / dt``::
+decides the next torque with the budget ``W`` (``E`` with its credit capped; the two-port
+gives its own), ``v = (q(n) - q(n-1)) / dt`` and the predicted next velocity ``v_hat(tau)``::
 
-    tau1 = clip(f, +-tau_max)
-    s    = 1 if tau1 v <= 0 or dt tau1 v <= W, else clip(W / (dt tau1 v), 0, 1)  (energy-bounded)
-    W'   = W - dt s tau1 v
-    alpha = min(-W' / (repair_steps dt v^2), alpha_max)   if W' < 0 and |v| > v_gate, else 0
-    tau  = clip(s tau1 - alpha v, +-tau_max)
+    tau1  = clip(f, +-tau_max)
+    W'    = W + dt max(-tau1 v, 0)                      (the command's passive part counts)
+    alpha = min(-W' / (dt v^2), M / 2)   if W' < 0 and |v| > v_gate, else 0      (Ryu's damper)
+    s     = the largest s on S_GRID, <= s_prev + S_RISE, with
+            W - dt tau(s) v_hat(tau(s)) >= 0,   tau(s) = clip(s tau1 - alpha v, +-tau_max)
+            (none: the s predicting the most energy)
+    tau   = tau(s)
 
-Guarantee and its limit: the observer is exact at every sample, and the controller never lets
-the *predicted* step take ``W`` below zero, so the true port energy is bounded below by the
-prediction error of one step, ``dt tau(n) (v(n+1) - v(n))``; the next steps see that deficit
-and stop delivering until it is repaired (by the damper or by the operator pressing on). The
-prediction error is what the robustness sweep in ``tests/test_passivity_sweep.py`` measures
-(plant inertia and wall stiffness 0.25-4x, 0-100 ms delay, 0-20 % loss).
+Guarantee and its limit: the observer is exact at every sample and the controller never lets
+the *predicted* step take ``W`` below zero, so the true port energy goes below zero only by a
+prediction miss, which the next steps see and stop delivering on. How small that stays is
+measured, not proven: ``tests/test_passivity_sweep.py`` (plant inertia and wall stiffness
+0.25-4x, 0-100 ms delay, 0-20 % loss, plant at 10x the controller rate) and the lockstep
+sessions (``docs/teleop.md``).
 """
 
 from __future__ import annotations
