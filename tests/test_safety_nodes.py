@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from exograsp.session import SessionConfig
-from exograsp.session_cli import lockstep_session
+from exograsp.lockstep import LockstepSession as lockstep_session
+from exograsp.spec_io import load_spec
 from recordings.keys import KeyEvents
 from teleop.bus import codec, topics
 
@@ -17,9 +17,14 @@ from teleop.bus import codec, topics
 @pytest.fixture(scope="module")
 def calibration_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("calibration")
-    with lockstep_session(SessionConfig(calibration_dir=str(d), duration_s=0.2)) as s:
+    with lockstep_session(_spec(d, 0.2)) as s:
         s.run()
     return d
+
+
+def _spec(calibration_dir, duration_s: float):
+    return load_spec(values={"operator.calibration_dir": str(calibration_dir), "scenario.object.name": "sphere",
+                             "session.duration_s": duration_s})
 
 
 def _stop_and_check(s, press, release):
@@ -50,8 +55,7 @@ def _stop_and_check(s, press, release):
 
 
 def test_estop_from_the_topic_freezes_the_hand_and_zeroes_the_exo_within_one_cycle(calibration_dir):
-    c = SessionConfig(calibration_dir=str(calibration_dir), object_name="sphere", duration_s=3.0)
-    with lockstep_session(c) as s:
+    with lockstep_session(_spec(calibration_dir, 3.0)) as s:
         pub = s.bus.publisher(topics.ESTOP)
         events = _stop_and_check(
             s, lambda: pub.put(codec.json_payload({"action": "stop", "source": "test", "reason": "button"})),
@@ -61,16 +65,14 @@ def test_estop_from_the_topic_freezes_the_hand_and_zeroes_the_exo_within_one_cyc
 
 
 def test_estop_from_the_key(calibration_dir):
-    c = SessionConfig(calibration_dir=str(calibration_dir), object_name="sphere", duration_s=3.0)
-    with lockstep_session(c) as s:
+    with lockstep_session(_spec(calibration_dir, 3.0)) as s:
         keys = KeyEvents(s.bus, s.clock)
         events = _stop_and_check(s, lambda: keys.handle_key("x"), lambda: keys.handle_key("z"))
     assert [e["kind"] for e in events if e["kind"] in ("estop", "estop_reset")] == ["estop", "estop_reset"]
 
 
 def test_a_malformed_estop_message_is_rejected_and_nothing_stops(calibration_dir):
-    c = SessionConfig(calibration_dir=str(calibration_dir), object_name="sphere", duration_s=0.3)
-    with lockstep_session(c) as s:
+    with lockstep_session(_spec(calibration_dir, 0.3)) as s:
         s.run(0.2)
         s.bus.publisher(topics.ESTOP).put(codec.json_payload({"action": "halt"}))
         s.bus.publisher(topics.ESTOP).put(b"\x00garbage")

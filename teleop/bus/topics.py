@@ -38,6 +38,8 @@ FEEDBACK = "exograsp/teleop/feedback"
 STATUS = "exograsp/teleop/status"
 EVENTS = "exograsp/session/events"
 ESTOP = "exograsp/safety/estop"
+READY = "exograsp/session/ready"
+CONTROL = "exograsp/session/control"
 OBJECT_POSE = "exograsp/sim/object_pose"
 WRIST_POSE = "exograsp/sim/wrist_pose"
 
@@ -108,6 +110,11 @@ _SPECS = (
     TopicSpec(ESTOP, STRING, 0.0,
               'e-stop, one JSON object {"action": "stop" | "reset", "source", "reason"}; latched in the '
               "hand and exo nodes until a reset", **_ESTOP),
+    TopicSpec(READY, STRING, 0.0,
+              'start-up handshake, one JSON object {"node", "event": "ready", "configs", "seen"} '
+              "repeated until the session acknowledges it", **_EVENT),
+    TopicSpec(CONTROL, STRING, 0.0,
+              'session to nodes, one JSON object: {"ack": [node, ...]} or {"start_operator": true}', **_EVENT),
     TopicSpec(OBJECT_POSE, POSE_STAMPED, STATE_RATE_HZ,
               "simulated object pose in the world frame [m]", **_MONITOR),
     TopicSpec(WRIST_POSE, POSE_STAMPED, STATE_RATE_HZ,

@@ -1,6 +1,5 @@
-"""The exo node's port extras: the passivity controller on the actuator ports with its
-PASSIVITY stream (``PassivityPort``, an ``ExoNode.port_controller``), and the forwarding
-of a virtual operator's session events to EVENTS (``OperatorEvents``)."""
+"""The exo node's port controller: the passivity controller on the actuator ports with
+its PASSIVITY stream (``PassivityPort``, an ``ExoNode.port_controller``)."""
 
 from __future__ import annotations
 
@@ -8,9 +7,9 @@ import numpy as np
 
 from hardware import uhex
 from hardware.clock import Clock
-from teleop.bus import codec, topics
-from teleop.nodes.node import JointStatePublisher, every_n_cycles
-from teleop.passivity import PassivityConfig, PassivityController
+from teleop.bus import topics
+from teleop.nodes.node import JointStatePublisher
+from teleop.passivity import PassivityController
 
 
 class PassivityPort:
@@ -32,18 +31,6 @@ class PassivityPort:
         self.min_energy_j = np.zeros(controller.n_ports)
         self.max_alpha = np.zeros(controller.n_ports)
         self.reduced_steps = np.zeros(controller.n_ports, dtype=int)
-
-    @classmethod
-    def build(cls, bus, clock: Clock, *, rate_hz: float, publish_hz: float, enabled: bool, actuator_limit_nm,
-              port_mass_nm_s_rad=()) -> "PassivityPort":
-        """A port for an exo node at ``rate_hz`` publishing at ``publish_hz``; the actuator
-        limits are the passivity controller's saturation; ``port_mass_nm_s_rad``: the optional
-        configured port mass, one or one per port (empty: none, identified online only)."""
-        masses = tuple(float(x) for x in np.atleast_1d(port_mass_nm_s_rad))
-        extra = {"port_mass_nm_s_rad": masses if len(masses) > 1 else masses[0]} if masses else {}
-        pc = PassivityConfig(enabled=enabled, torque_limit_nm=tuple(float(x) for x in actuator_limit_nm), **extra)
-        every = every_n_cycles(rate_hz, publish_hz, "passivity port")
-        return cls(PassivityController(1.0 / rate_hz, uhex.N_ACTUATORS, pc), bus, clock, every)
 
     def summary(self) -> dict:
         c = self.controller
@@ -80,26 +67,3 @@ class PassivityPort:
 
 
 # --------------------------------------------------------------------------- operator events
-class OperatorEvents:
-    """Forwards the virtual operator's session events (``pop_events()``) to EVENTS, with
-    ``stamp_s`` on the node's clock and ``source: "operator"``."""
-
-    def __init__(self, operator, bus, clock: Clock) -> None:
-        self.operator, self.clock = operator, clock
-        self._pub = bus.publisher(topics.EVENTS)
-        self.published: list[dict] = []
-
-    @classmethod
-    def for_driver(cls, driver, bus, clock: Clock) -> "OperatorEvents | None":
-        operator = getattr(driver, "operator", None)
-        if operator is None or not hasattr(operator, "pop_events"):
-            return None
-        return cls(operator, bus, clock)
-
-    def poll(self) -> None:
-        for event in self.operator.pop_events():
-            event = {"stamp_s": round(self.clock.now_s(), 6), "source": "operator", **event}
-            self.published.append(event)
-            self._pub.put(codec.json_payload(event, default=float))
-
-
