@@ -135,7 +135,8 @@ def _build_exo(spec: SessionSpec, bus, clock, built: Built) -> None:
     driver = _driver("exo", spec, clock, **extra)
     every = every_n_cycles(e.rate_hz, p.publish_hz, "teleop.passivity.publish_hz")
     built.port = PassivityPort(PassivityController(1.0 / e.rate_hz, uhex.N_ACTUATORS, p.law_config()), bus, clock, every)
-    built.nodes["exo"] = ExoNode(driver, bus, clock, base_config(e, ExoNodeConfig), port_controller=built.port)
+    built.nodes["exo"] = ExoNode(driver, bus, clock, base_config(e, ExoNodeConfig), port_controller=built.port,
+                                 limits=e.limits)
     built.operator_events = sim_scenario.OperatorEvents.for_driver(driver, bus, clock)
     if built.operator_events is not None:
         built.extras.append(built.operator_events.poll)
@@ -154,7 +155,7 @@ def _build_hand(spec: SessionSpec, bus, clock, built: Built) -> None:
         built.extras.insert(0, approach)
     else:
         driver = _driver("hand", spec, clock)
-    built.nodes["hand"] = HandNode(driver, bus, clock, base_config(h, HandNodeConfig))
+    built.nodes["hand"] = HandNode(driver, bus, clock, base_config(h, HandNodeConfig), limits=h.limits)
 
 
 def _build_teleop(spec: SessionSpec, bus, clock, calibration: Calibration | None) -> TeleopNode:

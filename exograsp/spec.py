@@ -13,8 +13,10 @@ drivers and laws by one builder (``exograsp.build.build_nodes``)::
     [scenario.object]    ObjectSpec                      (name, radius_m, height_m, ...)
     [hand]               HandSpec = HandNodeConfig + driver
     [hand.options]       the hand driver's own config    (SimHandConfig for "sim")
+    [hand.limits]        teleop.safety.HandLimits        (position, velocity, current, torque)
     [exo]                ExoSpec = ExoNodeConfig + driver
     [exo.options]        the exo driver's own config     (SimExoConfig for "sim")
+    [exo.limits]         teleop.safety.ExoLimits         (torque, velocity, position)
     [teleop]             TeleopSpec = TeleopNodeConfig + the laws' configs:
     [teleop.calibration] CalibrationConfig   [teleop.mapping]  MappingConfig
     [teleop.mapping.filter] FilterConfig     [teleop.force_reflection] ForceReflectionConfig
@@ -58,6 +60,7 @@ from teleop.mapping import MappingConfig
 from teleop.nodes import ExoNodeConfig, HandNodeConfig
 from teleop.nullspace import NullSpaceConfig
 from teleop.passivity import PassivityConfig
+from teleop.safety import ExoLimits, HandLimits
 from teleop.teleop_node import TeleopNodeConfig
 
 #: The node names ``build_nodes(only=...)`` and ``exograsp node NAME`` know, in stepping order.
@@ -153,19 +156,23 @@ class ScenarioSpec:
 class HandSpec(HandNodeConfig):
     """``[hand]``: the hand node (``HandNodeConfig``: rate_hz, publish_hz, command_timeout_s,
     publish_poses), ``driver`` by registry name ("sim"), ``options``: the driver's config
-    dataclass (its constructor's ``config`` parameter; None when it has none)."""
+    dataclass (its constructor's ``config`` parameter; None when it has none), ``limits``:
+    ``teleop.safety.HandLimits`` (position, velocity, current, torque; enforced by the node)."""
 
     driver: str = "sim"
     options: object = None
+    limits: HandLimits = field(default_factory=HandLimits)
 
 
 @dataclass(frozen=True)
 class ExoSpec(ExoNodeConfig):
     """``[exo]``: the exo node (``ExoNodeConfig``: rate_hz, publish_hz, command_timeout_s),
-    ``driver`` ("sim") and its ``options`` (as ``HandSpec``)."""
+    ``driver`` ("sim") and its ``options`` (as ``HandSpec``), ``limits``:
+    ``teleop.safety.ExoLimits`` (torque, velocity, position; enforced by the node)."""
 
     driver: str = "sim"
     options: object = None
+    limits: ExoLimits = field(default_factory=ExoLimits)
 
 
 @dataclass(frozen=True)

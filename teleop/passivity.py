@@ -70,10 +70,10 @@ class PassivityConfig:
 
     - ``torque_limit_nm``: actuator limit, scalar or per port (0.4 N m, the default of
       ``hardware.uhex_kinematics.UHexConfig.actuator_limit_nm``).
-    - ``credit_limit_j``: the largest energy a port may store for later output (5 mJ; ``inf``:
+    - ``credit_limit_j``: the largest energy a port may store for later output (5 mJ; a huge value:
       Hannaford & Ryu's unbounded PO).
     - ``port_mass_nm_s_rad``: an optional model, the port's discrete mass ``M = I / dt``
-      (``damping_cap_nm_s_rad``), scalar or per port (``inf``: none, the default). It can
+      (``damping_cap_nm_s_rad``), scalar or per port (None: none, the default). It can
       only make the controller more cautious: the identified ``1 / M`` is never taken
       below ``1 / port_mass``.
     - ``initial_mass_nm_s_rad``: ``M`` assumed until the port's response is identified
@@ -85,13 +85,15 @@ class PassivityConfig:
 
     torque_limit_nm: float | tuple[float, ...] = 0.4
     credit_limit_j: float = 5e-3
-    port_mass_nm_s_rad: float | tuple[float, ...] = math.inf
+    port_mass_nm_s_rad: float | tuple[float, ...] | None = None
     initial_mass_nm_s_rad: float = 5e-3
     velocity_gate_rad_s: float = 1e-3
     enabled: bool = True
 
     def __post_init__(self) -> None:
         for name in ("torque_limit_nm", "port_mass_nm_s_rad", "initial_mass_nm_s_rad"):
+            if getattr(self, name) is None:
+                continue
             values = np.atleast_1d(np.asarray(getattr(self, name), dtype=float))
             if values.ndim != 1 or np.any(~(values > 0)):
                 raise TeleopConfigError(
@@ -242,7 +244,8 @@ class PassivityController:
         self.n_ports = self.observer.n_ports
         self.config = config or PassivityConfig()
         self.torque_limit_nm = self._per_port(self.config.torque_limit_nm, "torque_limit_nm")
-        self.port_mass = self._per_port(self.config.port_mass_nm_s_rad, "port_mass_nm_s_rad")
+        mass = self.config.port_mass_nm_s_rad
+        self.port_mass = self._per_port(math.inf if mass is None else mass, "port_mass_nm_s_rad")
         self.reset()
 
     def reset(self) -> None:

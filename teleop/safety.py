@@ -5,7 +5,7 @@ facts in ``hardware`` (``HandLimits``, ``ExoLimits``); the guards enforce them i
 and exo nodes on every cycle, whatever a command says:
 
 - hand (position-controlled): each channel target is clipped to the channel's range (and,
-  when ``target_slew_rad_s`` is finite, moves at most that fast from the last target); a
+  when ``target_slew_rad_s`` is given, moves at most that fast from the last target); a
   measured channel speed above ``velocity_max_rad_s``, a current above ``current_max_a`` or
   an estimated torque above ``torque_max_nm`` for ``fault_cycles`` cycles stops it.
 - exo (torque-controlled): torques are clipped to ``torque_max_nm``, a torque that pushes
@@ -21,6 +21,7 @@ the number of cycles), not on every cycle.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +31,10 @@ from hardware.uhex_config import UHexConfig
 
 #: e-stop messages on ``exograsp/safety/estop`` (JSON): {"action": "stop" | "reset", "source", "reason"}
 ESTOP_ACTIONS = ("stop", "reset")
+
+
+def _or(value, default):
+    return default if value is None else value
 
 
 def _per_axis(value, n: int, name: str) -> np.ndarray:
@@ -43,16 +48,16 @@ def _per_axis(value, n: int, name: str) -> np.ndarray:
 class HandLimits:
     """SVH channel limits (9,): ``position_min_rad`` / ``position_max_rad`` (the channel ranges
     of ``hardware.svh``), ``velocity_max_rad_s`` measured speed (20 rad/s: faster is a fault),
-    ``target_slew_rad_s`` (inf: the teleop mapping already slews at 4 rad/s), ``current_max_a``
+    ``target_slew_rad_s`` (None: none, the teleop mapping already slews at 4 rad/s), ``current_max_a``
     (the firmware 2.3 limits), ``torque_max_nm`` (torque constant x current limit),
     ``fault_cycles`` (cycles over a limit before it stops, 5)."""
 
-    position_min_rad: tuple = tuple(svh.CHANNEL_LOWER_RAD)
-    position_max_rad: tuple = tuple(svh.CHANNEL_UPPER_RAD)
-    velocity_max_rad_s: float | tuple = 20.0
-    target_slew_rad_s: float | tuple = np.inf
-    current_max_a: tuple = tuple(svh.CURRENT_LIMIT_A)
-    torque_max_nm: tuple = tuple(svh.CURRENT_LIMIT_A * svh.TORQUE_CONSTANT_NM_PER_A)
+    position_min_rad: tuple[float, ...] = tuple(float(x) for x in svh.CHANNEL_LOWER_RAD)
+    position_max_rad: tuple[float, ...] = tuple(float(x) for x in svh.CHANNEL_UPPER_RAD)
+    velocity_max_rad_s: float | tuple[float, ...] = 20.0
+    target_slew_rad_s: float | tuple[float, ...] | None = None
+    current_max_a: tuple[float, ...] = tuple(float(x) for x in svh.CURRENT_LIMIT_A)
+    torque_max_nm: tuple[float, ...] = tuple(float(x) for x in svh.CURRENT_LIMIT_A * svh.TORQUE_CONSTANT_NM_PER_A)
     fault_cycles: int = 5
 
 
@@ -60,12 +65,12 @@ class HandLimits:
 class ExoLimits:
     """U-HEx actuator limits (5,): ``torque_max_nm`` (``UHexConfig.actuator_limit_nm``),
     ``velocity_max_rad_s`` (30 rad/s: faster is a runaway), ``position_min_rad`` /
-    ``position_max_rad`` (no range by default: the linkage's hard stops)."""
+    ``position_max_rad`` (None: no range, the linkage's hard stops)."""
 
-    torque_max_nm: tuple = field(default_factory=lambda: tuple(UHexConfig().actuator_limit_nm))
-    velocity_max_rad_s: float | tuple = 30.0
-    position_min_rad: float | tuple = -np.inf
-    position_max_rad: float | tuple = np.inf
+    torque_max_nm: tuple[float, ...] = field(default_factory=lambda: tuple(UHexConfig().actuator_limit_nm))
+    velocity_max_rad_s: float | tuple[float, ...] = 30.0
+    position_min_rad: float | tuple[float, ...] | None = None
+    position_max_rad: float | tuple[float, ...] | None = None
 
 
 class EStop:
@@ -132,7 +137,7 @@ class HandGuard:
         self.lower = _per_axis(lim.position_min_rad, n, "HandLimits.position_min_rad")
         self.upper = _per_axis(lim.position_max_rad, n, "HandLimits.position_max_rad")
         self.speed = _per_axis(lim.velocity_max_rad_s, n, "HandLimits.velocity_max_rad_s")
-        self.slew = _per_axis(lim.target_slew_rad_s, n, "HandLimits.target_slew_rad_s")
+        self.slew = _per_axis(_or(lim.target_slew_rad_s, math.inf), n, "HandLimits.target_slew_rad_s")
         self.current = _per_axis(lim.current_max_a, n, "HandLimits.current_max_a")
         self.torque = _per_axis(lim.torque_max_nm, n, "HandLimits.torque_max_nm")
         self.estop = EStop("hand")
@@ -183,8 +188,8 @@ class ExoGuard:
         self.limits = lim
         self.torque = _per_axis(lim.torque_max_nm, n, "ExoLimits.torque_max_nm")
         self.speed = _per_axis(lim.velocity_max_rad_s, n, "ExoLimits.velocity_max_rad_s")
-        self.lower = _per_axis(lim.position_min_rad, n, "ExoLimits.position_min_rad")
-        self.upper = _per_axis(lim.position_max_rad, n, "ExoLimits.position_max_rad")
+        self.lower = _per_axis(_or(lim.position_min_rad, -math.inf), n, "ExoLimits.position_min_rad")
+        self.upper = _per_axis(_or(lim.position_max_rad, math.inf), n, "ExoLimits.position_max_rad")
         self.estop = EStop("exo")
         self._clip, self._range = _Edge("exo", "torque_limit"), _Edge("exo", "position_limit")
 
