@@ -63,7 +63,7 @@ def test_keys_publish_the_events_that_build_the_episodes(tmp_path):
     with LocalBus() as bus:
         bus.subscribe(topics.EVENTS, lambda k, p: received.append(codec.decode(codec.STRING, p).data))
         keys = KeyEvents(bus, clock, label="power_sphere")
-        for key in "smxe":  # x means nothing
+        for key in "smye":  # y means nothing (x is the e-stop)
             keys.handle_key(key)
             clock.advance_s(1.0)
         keys.set_label("tripod")
