@@ -176,7 +176,7 @@ def test_law_chain_resists_the_operator_closing_on_an_object():
     from teleop.calibration import Calibration
     from teleop.force_reflection import ForceReflection
     from teleop.mapping import JointMapping
-    from teleop.passivity import PassivityController
+    from teleop.passivity import PassivityConfig, PassivityController
 
     mapping = JointMapping(Calibration.nominal())
     current = np.zeros(9)
@@ -186,8 +186,9 @@ def test_law_chain_resists_the_operator_closing_on_an_object():
     jacs = [np.array([0.3, 0, 0.5, 0, 0.4]), np.array([0.0, 0.8, 0.5]), np.ones(2), np.ones(2), np.ones(2)]
     tau_a, err = NullSpaceSolver().solve(tau14, None, jacs)
     assert tau_a[1] < 0 and np.allclose(np.delete(tau_a, 1), 0.0)
-    pc = PassivityController(1e-3)
+    # a heavy port from the start (the default assumes a light one until identified)
+    pc = PassivityController(1e-3, config=PassivityConfig(initial_mass_nm_s_rad=1.0))
     v = np.array([0.0, 0.5, 0.0, 0.0, 0.0])  # the operator keeps closing
-    for _ in range(10):
-        out = pc.filter(v, tau_a)
+    for k in range(10):
+        out = pc.filter(v * k * 1e-3, tau_a)  # the actuator angles
     assert np.array_equal(out, tau_a) and pc.energy_j[1] > 0  # the network absorbs energy
