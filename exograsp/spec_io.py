@@ -69,7 +69,7 @@ def set_key(data: dict, key: str, value) -> None:
 
 def resolve_defaults(data: dict) -> dict:
     """The simulation's choices a spec left open, written into it (so that the effective
-    spec says them): a sim exo's program for the object and its damping caps."""
+    spec says them): a sim exo's program for the object and its port masses (passivity)."""
     table = lambda d, key: d.get(key, {}) if isinstance(d.get(key, {}), dict) else None  # noqa: E731
     exo = table(data, "exo")
     if exo is None or exo.get("driver", "sim") != "sim":
@@ -85,10 +85,10 @@ def resolve_defaults(data: dict) -> dict:
     if passivity is None:
         return data
     data["teleop"] = {**teleop, "passivity": passivity}
-    if "max_damping_nm_s_rad" not in passivity:
+    if "port_mass_nm_s_rad" not in passivity:
         rate_hz = exo.get("rate_hz", 1000.0)
         if isinstance(rate_hz, (int, float)) and not isinstance(rate_hz, bool) and rate_hz > 0:
-            passivity["max_damping_nm_s_rad"] = list(sim_scenario.sim_damping_caps(float(rate_hz)))
+            passivity["port_mass_nm_s_rad"] = list(sim_scenario.sim_damping_caps(float(rate_hz)))
     return data
 
 

@@ -80,8 +80,8 @@ def test_unknown_driver_lists_the_valid_names(capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["exo", "--set", "teleop.passivity.max_damping_nm_s_rad=[0.1, \"x\"]"],
-     "teleop.passivity.max_damping_nm_s_rad: expected a number"),
+    (["exo", "--set", "teleop.passivity.port_mass_nm_s_rad=[0.1, \"x\"]"],
+     "teleop.passivity.port_mass_nm_s_rad: expected a number"),
     (["exo", "--set", "exo.options.colour=1"], "exo.options.colour: unknown key; valid keys of [exo.options]: physics_dt_s"),
     (["exo", "--set", "exo.options.program=\"power_sphere\""], "the session's program is scenario.program"),
     (["teleop", "--set", "teleop.rate_hz=nan"], "teleop.rate_hz: expected a finite number, got nan"),

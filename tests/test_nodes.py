@@ -16,6 +16,7 @@ from hardware.types import Applied, ExoState, HandState, check_exo_torques, chec
 from teleop.bus import codec, topics
 from teleop.bus import LocalBus
 from teleop.errors import TeleopError
+from teleop.safety import ExoLimits
 from teleop.nodes import ExoNode, ExoNodeConfig, HandNode, HandNodeConfig
 from teleop.runner import run_lockstep, run_realtime, schedule
 
@@ -76,7 +77,7 @@ class ExoTestDouble(ExoDriver, SimulatedDevice):
 
     def _do_read(self) -> ExoState:
         q = np.full(uhex.N_JOINTS, 0.3 * np.sin(self.t_s))
-        return ExoState(self.clock.now_s(), q, np.zeros(14), np.zeros(5), np.ones(5),
+        return ExoState(self.clock.now_s(), q, np.zeros(14), np.full(5, self.t_s), np.ones(5),
                         self.torques[-1] if self.torques else np.zeros(5))
 
     def _do_write(self, command) -> Applied:
@@ -90,12 +91,18 @@ class ExoTestDouble(ExoDriver, SimulatedDevice):
 
 class HalvingPortController:
     def __init__(self):
-        self.calls = 0
+        self.calls, self.observed, self.applied_nm = 0, 0, []
 
-    def filter(self, v, f, dt_s):
+    def filter(self, q, f, dt_s):
         self.calls += 1
-        assert v.shape == (5,) and dt_s == pytest.approx(0.001)
+        assert q.shape == (5,) and dt_s == pytest.approx(0.001)
         return 0.5 * np.asarray(f)
+
+    def observe(self, q, dt_s):
+        self.observed += 1
+
+    def applied(self, tau_nm):
+        self.applied_nm.append(np.array(tau_nm))
 
 
 def record(bus, key_expr):
@@ -212,7 +219,8 @@ def test_real_sim_hand_in_lockstep_follows_commands_and_publishes_object_pose():
 def test_exo_node_applies_commands_through_port_controller_and_zeroes_when_stale():
     clock, bus = SimClock(), LocalBus()
     drv, pc = ExoTestDouble(clock), HalvingPortController()
-    node = ExoNode(drv, bus, clock, ExoNodeConfig(command_timeout_s=0.0505), port_controller=pc)
+    node = ExoNode(drv, bus, clock, ExoNodeConfig(command_timeout_s=0.0505), port_controller=pc,
+                   limits=ExoLimits(torque_max_nm=(0.5,) * 5))
     got = record(bus, "exograsp/exo/*")
     node.step()
     assert drv.torques[-1].tolist() == [0.0] * 5  # no command yet: zero torque
@@ -226,7 +234,10 @@ def test_exo_node_applies_commands_through_port_controller_and_zeroes_when_stale
     clock.advance_s(0.001)  # now 51 ms old: stale
     node.step()
     assert drv.torques[-1].tolist() == [0.0] * 5 and pc.calls == 50
-    assert node.counters()["stale_cycles"] == 2
+    assert node.counters()["stale_cycles"] == 2 and pc.observed == 2  # stale: observed only
+    # the controller is told what the driver really applied: clipped at 0.5, zero when stale
+    np.testing.assert_allclose(pc.applied_nm[-2], [0.1, 0.2, -0.1, 0.5, 0.0])
+    assert pc.applied_nm[-1].tolist() == [0.0] * 5 and len(pc.applied_nm) == 52
     motor = [codec.joint_state_arrays(codec.decode(codec.JOINT_STATE, p)) for k, p in got if k == topics.EXO_MOTOR_STATES]
     assert motor[-1].names == uhex.ACTUATOR_FULL_NAMES and motor[-1].velocity.tolist() == [1.0] * 5
     assert sum(k == topics.EXO_JOINT_STATES for k, _ in got) == 11  # every 5th of 52 cycles
@@ -239,29 +250,36 @@ def test_exo_node_applies_commands_through_port_controller_and_zeroes_when_stale
     assert drv.torques[-1].tolist() == [0.0] * 5 and drv.state is DriverState.DISCONNECTED
 
 
-def test_exo_node_survives_a_non_finite_encoder_velocity_with_zero_torque():
-    """Fault injection: the real passivity controller refuses a NaN port velocity; the 1 kHz
-    node keeps running, applies zero torque that cycle and counts it."""
+def test_exo_node_survives_a_non_finite_encoder_angle_with_zero_torque():
+    """Fault injection: a NaN encoder angle. The passivity controller refuses it (counted), the
+    safety guard latches the e-stop (an encoder fault), the 1 kHz node keeps running with zero
+    torque and applies torque again only after an explicit reset."""
     from teleop.passivity import PassivityController
 
     class NanVelocityExo(ExoTestDouble):
         def _do_read(self) -> ExoState:
             s = super()._do_read()
-            v = np.ones(5)
-            v[1] = np.nan if len(self.torques) == 10 else 1.0
-            return ExoState(s.stamp_s, s.joint_position_rad, s.joint_velocity_rad_s, s.motor_position_rad, v,
+            q = np.array(s.motor_position_rad, dtype=float)
+            q[1] = np.nan if len(self.torques) == 10 else q[1]
+            return ExoState(s.stamp_s, s.joint_position_rad, s.joint_velocity_rad_s, q, s.motor_velocity_rad_s,
                             s.motor_torque_nm)
 
     clock, bus = SimClock(), LocalBus()
     drv = NanVelocityExo(clock)
     node = ExoNode(drv, bus, clock, ExoNodeConfig(), port_controller=PassivityController(0.001))
-    send(bus, topics.EXO_MOTOR_COMMANDS, uhex.ACTUATOR_FULL_NAMES, effort=[0.1] * 5)
+    send(bus, topics.EXO_MOTOR_COMMANDS, uhex.ACTUATOR_FULL_NAMES, effort=[-0.1] * 5)  # resisting the 1 rad/s flexion: passive
     for _ in range(20):
         clock.advance_s(0.001)
         node.step()
     assert node.counters()["port_errors"] == 1
-    assert drv.torques[10].tolist() == [0.0] * 5  # the faulty cycle
-    assert np.all(np.abs(drv.torques[11]) > 0) and np.all(np.abs(drv.torques[-1]) > 0)  # and after it, torque again
+    assert np.all(np.abs(drv.torques[9]) > 0)  # torque before the fault
+    assert all(t.tolist() == [0.0] * 5 for t in drv.torques[10:])  # the faulty cycle and after: stopped
+    assert node.counters()["estop_latched"] == 1 and node.safety.published[0]["reason"] == "non-finite encoder reading"
+    bus.publisher(topics.ESTOP).put(codec.json_payload({"action": "reset", "source": "test"}))
+    for _ in range(5):
+        clock.advance_s(0.001)
+        node.step()
+    assert np.all(np.abs(drv.torques[-1]) > 0)  # torque again after the reset
     node.close()
 
 

@@ -31,9 +31,9 @@ def test_the_effective_spec_reads_back_equal_and_fills_the_simulations_choices(t
     path.write_text(spec_to_toml(spec))
     assert load_spec(path) == spec
     assert spec.scenario.program == "power_sphere"
-    caps = spec.teleop.passivity.max_damping_nm_s_rad
+    caps = spec.teleop.passivity.port_mass_nm_s_rad
     assert len(caps) == 5 and 0.02 < min(caps) < max(caps) < 0.05  # the sim operator's caps, not 0.01
-    assert load_spec(values={"teleop.passivity.max_damping_nm_s_rad": 0.02}).teleop.passivity.max_damping_nm_s_rad == 0.02
+    assert load_spec(values={"teleop.passivity.port_mass_nm_s_rad": 0.02}).teleop.passivity.port_mass_nm_s_rad == 0.02
 
 
 def test_every_field_of_a_changed_spec_reads_back_and_differs_from_the_default(tmp_path):

@@ -1,0 +1,117 @@
+"""Acceptance of the passivity layer on a robustness sweep (vectorised: one column per case).
+
+Plant inertia and wall stiffness each 0.25x-4x the configured values (``tests.passivity_plant``),
+round-trip delays 0-100 ms, packet loss 0-20 %, 3 s each, plant at 10x the 1 kHz controller
+rate. Run ``.venv/bin/python tests/test_passivity_sweep.py`` to print the table of
+``docs/teleop.md`` (about 15 s)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from teleop.passivity import PassivityConfig, PassivityController
+from teleop.passivity_twoport import TwoPortChannel
+from tests.passivity_plant import DT_S, GAIN, INERTIA_KG_M2, K_WALL_NM_RAD, Q_WALL_RAD, ZeroTorque, simulate
+
+SCALES = np.array([0.25, 0.5, 1.0, 2.0, 4.0])
+DELAYS_MS = np.array([0.0, 10.0, 30.0, 60.0, 100.0])
+LOSSES = np.array([0.0, 0.1, 0.2])
+I_S, K_S, D_MS, LOSS = (a.ravel() for a in np.meshgrid(SCALES, SCALES, DELAYS_MS, LOSSES, indexing="ij"))
+GRID = dict(inertia_kg_m2=INERTIA_KG_M2 * I_S, k_wall_nm_rad=K_WALL_NM_RAD * K_S, gain=GAIN, delay_ms=D_MS, loss=LOSS)
+#: transparency on ports of 0.5x-4x the inertia: how far past the wall the finger ends (the
+#: operator aims 0.2 rad past it) and the fraction of the uncontrolled mean torque it still
+#: gets, on the undelayed walls and on the delayed stiff walls (the 0.25x ports: see docs)
+UNDELAYED_WITHIN_RAD, UNDELAYED_FRACTION = 0.02, 0.85
+DELAYED_WITHIN_RAD, DELAYED_FRACTION = 0.07, 0.35
+
+_RUNS: dict = {}
+
+
+def run(name: str):
+    """``Trace`` of one controller over the whole grid (cached for the module)."""
+    if name not in _RUNS:
+        n = I_S.size
+        if name == "off":
+            _RUNS[name] = simulate(PassivityController(DT_S, n, PassivityConfig(enabled=False)), **GRID)
+        elif name == "one-port":
+            _RUNS[name] = simulate(PassivityController(DT_S, n, PassivityConfig()), **GRID)
+        elif name == "one-port, model 1x":  # the configured mass of the nominal port, wrong 0.25x-4x
+            config = PassivityConfig(port_mass_nm_s_rad=INERTIA_KG_M2 / DT_S)
+            _RUNS[name] = simulate(PassivityController(DT_S, n, config), **GRID)
+        elif name == "two-port":
+            _RUNS[name] = simulate(None, twoport=TwoPortChannel(DT_S, n, PassivityConfig()), **GRID)
+        elif name == "zero":
+            _RUNS[name] = simulate(ZeroTorque(), **GRID)
+    return _RUNS[name]
+
+
+def felt(trace, reference):
+    """Per case: (finger past the wall at the end [rad], mean torque over the last second as a
+    fraction of ``reference``'s)."""
+    past = trace.q_rad[-500:].mean(axis=0) - Q_WALL_RAD
+    frac = trace.tau_nm[-1000:].mean(axis=0) / reference.tau_nm[-1000:].mean(axis=0)
+    return past, frac
+
+
+@pytest.mark.parametrize("name", ["one-port", "one-port, model 1x", "two-port"])
+def test_true_port_energy_stays_above_minus_1mj_over_the_whole_sweep(name):
+    e_min = run(name).e_true_j.min(axis=0)
+    assert e_min.min() >= -1e-3, (e_min.min(), np.argmin(e_min))
+
+
+def test_uncontrolled_stiff_delayed_walls_diverge():
+    off = run("off")
+    stiff_delayed = (K_S >= 1.0) & (D_MS >= 10.0)
+    assert np.all(off.e_true_j.min(axis=0)[stiff_delayed] < -0.1)  # each delivered > 100 mJ
+    assert np.all(np.ptp(off.q_rad[-500:], axis=0)[stiff_delayed] > 0.05)  # and keeps bouncing
+
+
+UNDELAYED = (D_MS == 0.0) & (I_S >= 0.5)
+STIFF_DELAYED = (K_S >= 1.0) & (D_MS >= 10.0) & (I_S >= 0.5)
+
+
+def test_the_operator_still_feels_the_walls():
+    past, frac = felt(run("one-port"), run("off"))
+    assert np.all(past[UNDELAYED] < UNDELAYED_WITHIN_RAD), past[UNDELAYED].max()
+    assert np.all(frac[UNDELAYED] >= UNDELAYED_FRACTION), frac[UNDELAYED].min()
+    assert np.all(past[STIFF_DELAYED] < DELAYED_WITHIN_RAD), past[STIFF_DELAYED].max()
+    assert np.all(frac[STIFF_DELAYED] >= DELAYED_FRACTION), frac[STIFF_DELAYED].min()
+
+
+def test_a_zero_torque_controller_fails_the_transparency_test():
+    past, frac = felt(run("zero"), run("off"))
+    assert run("zero").e_true_j.min() == 0.0  # perfectly passive ...
+    for cases, within, fraction in ((UNDELAYED, UNDELAYED_WITHIN_RAD, UNDELAYED_FRACTION),
+                                    (STIFF_DELAYED, DELAYED_WITHIN_RAD, DELAYED_FRACTION)):
+        assert not np.any(past[cases] < within)  # ... and no wall is felt
+        assert not np.any(frac[cases] >= fraction)
+
+
+def table() -> str:
+    """Markdown: per delay and loss the lowest true port energy over all inertias and
+    stiffnesses, then the transparency (worst case over stiffness and loss) per inertia."""
+    off = run("off")
+    names = ("one-port", "one-port, model 1x", "two-port")
+    rows = ["| delay | loss | off [J] | " + " | ".join(f"{n} [mJ]" for n in names) + " |", "|---|---|---" + "|---" * 3 + "|"]
+    for d in DELAYS_MS:
+        for loss in LOSSES:
+            m = (D_MS == d) & (LOSS == loss)
+            cells = [f"{d:.0f} ms", f"{loss:.0%}", f"{off.e_true_j.min(axis=0)[m].min():.2f}"]
+            cells += [f"{run(n).e_true_j.min(axis=0)[m].min() * 1e3:+.4f}" for n in names]
+            rows.append("| " + " | ".join(cells) + " |")
+    rows += ["", "| inertia | " + " | ".join(f"{d:.0f} ms" for d in DELAYS_MS) + " |", "|---" * (1 + DELAYS_MS.size) + "|"]
+    past, frac = felt(run("one-port"), off)
+    for i in SCALES:
+        cells = [f"{i}x"]
+        for d in DELAYS_MS:
+            m = (I_S == i) & (D_MS == d)
+            cells.append(f"{past[m].max():.3f} rad, {frac[m].min():.2f}")
+        rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    print(f"{I_S.size} cases: inertia and stiffness x {SCALES.tolist()}, delays {DELAYS_MS.tolist()} ms, "
+          f"loss {LOSSES.tolist()}; min over inertia and stiffness per row")
+    print(table())
