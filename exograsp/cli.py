@@ -21,6 +21,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "recordings.cli",
     "sim_backend.cli",
     "learning.cli",
+    "learning.synergy_cli",
+    "exograsp.demos",
 )
 
 

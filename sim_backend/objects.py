@@ -1,4 +1,4 @@
-"""Graspable objects for the simulation: procedural spheres and drinking glasses, user meshes.
+"""Graspable objects for the simulation: procedural spheres, cylinders and drinking glasses, user meshes.
 
 Every object is a :class:`SimObject`: a closed triangle mesh (the visual and the source of
 point clouds), a set of convex collision geoms MuJoCo grasps stably, a mass and a friction.
@@ -6,6 +6,8 @@ Object frame: origin at the centre of the object's bottom (the point resting on 
 z up.
 
 - sphere: collision is one sphere primitive.
+- cylinder: solid; standing (axis z, collision one cylinder primitive; short ones are
+  disks) or lying on its side (axis y, collision the convex prism of its mesh).
 - glass: a hollow tapered cylinder. Its wall is a ring of ``n_segments`` convex pieces (the
   hull of an annular sector of the wall, 8 corners each) and its bottom is a convex plate,
   so fingers can enter the glass; it is never a solid convex hull.
@@ -21,7 +23,7 @@ hull instead.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +31,7 @@ import numpy as np
 from sim_backend.errors import SimError
 from sim_backend.mesh_geometry import convex_decomposition, convex_hull, is_closed, revolve, volume_integrals
 
-OBJECT_NAMES = ("sphere", "glass")
+OBJECT_NAMES = ("sphere", "glass", "cylinder")
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
 
 
@@ -137,6 +139,25 @@ def make_sphere(
     return SimObject("sphere", "sphere", {"radius_m": radius_m}, verts, faces, mass_kg, friction, col)
 
 
+def make_cylinder(
+    radius_m: float = 0.03, height_m: float = 0.12, lying: bool = False, mass_kg: float = 0.1,
+    friction: float = 1.0, n_lon: int = 32,
+) -> SimObject:
+    """A solid cylinder of ``radius_m`` and length ``height_m``: standing on its base (axis z),
+    or ``lying`` on its side with the axis along y (across the fingers of a palm-down hand)."""
+    _check_positive(radius_m=radius_m, height_m=height_m, mass_kg=mass_kg, friction=friction)
+    profile = np.array([[0.0, 0.0], [radius_m, 0.0], [radius_m, height_m], [0.0, height_m]])
+    verts, faces = revolve(profile, n_lon)
+    params = {"radius_m": radius_m, "height_m": height_m, "lying": bool(lying)}
+    if not lying:
+        col = (CollisionGeom("cylinder", (0.0, 0.0, height_m / 2), (radius_m, height_m / 2)),)
+        return SimObject("cylinder", "cylinder", params, verts, faces, mass_kg, friction, col)
+    # rotate +90 deg about x (z -> -y... y -> z), centre the axis at y = 0, rest on z = 0
+    verts = np.column_stack([verts[:, 0], -verts[:, 2] + height_m / 2, verts[:, 1] + radius_m])
+    col = (CollisionGeom("mesh", vertices_m=verts.copy()),)
+    return SimObject("cylinder", "cylinder", params, verts, faces, mass_kg, friction, col)
+
+
 def make_glass(
     height_m: float = 0.12,
     top_diameter_m: float = 0.075,
@@ -190,6 +211,21 @@ def make_glass(
     params = {"height_m": height_m, "top_diameter_m": top_diameter_m, "bottom_diameter_m": bottom_diameter_m,
               "wall_m": wall_m, "bottom_m": bottom_m}
     return SimObject("glass", "glass", params, verts, faces, mass_kg, friction, tuple(col))
+
+
+def on_stand(obj: SimObject, height_m: float, stand_radius_m: float = 0.003, base_radius_m: float = 0.03) -> SimObject:
+    """``obj`` raised by ``height_m`` on a rigid stand, part of the same body and massless
+    (the inertial stays the object's): a post of ``stand_radius_m`` under its centre on a
+    3 mm base plate of ``base_radius_m``. Holds small objects up from the table, so that
+    the fingers can close under them; not in the visual mesh."""
+    _check_positive(height_m=height_m, stand_radius_m=stand_radius_m, base_radius_m=base_radius_m)
+    up = np.array([0.0, 0.0, height_m])
+    col = tuple(replace(g, pos_m=tuple(np.asarray(g.pos_m) + up),
+                        vertices_m=None if g.vertices_m is None else g.vertices_m + up) for g in obj.collision)
+    stand = (CollisionGeom("cylinder", (0.0, 0.0, height_m / 2), (stand_radius_m, height_m / 2)),
+             CollisionGeom("cylinder", (0.0, 0.0, 0.0015), (base_radius_m, 0.0015)))
+    return SimObject(obj.name, obj.category, {**obj.params, "stand_m": height_m}, obj.vertices_m + up, obj.faces,
+                     obj.mass_kg, obj.friction, (*col, *stand))
 
 
 # ===================================================================== user meshes
@@ -246,9 +282,11 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_object(name: str, **params) -> SimObject:
-    """``make_sphere``/``make_glass`` by name, or ``load_mesh_object`` for a mesh path."""
+    """``make_sphere``/``make_glass``/``make_cylinder`` by name, or ``load_mesh_object`` for a mesh path."""
     if name == "sphere":
         return make_sphere(**params)
+    if name == "cylinder":
+        return make_cylinder(**params)
     if name == "glass":
         return make_glass(**params)
     if Path(name).suffix.lower() in MESH_SUFFIXES:

@@ -110,7 +110,7 @@ def test_make_object_by_name_and_unknown_name():
     assert make_object("sphere", radius_m=0.02).params["radius_m"] == 0.02
     with pytest.raises(SimError, match="sphere, glass"):
         make_object("teapot")
-    assert OBJECT_NAMES == ("sphere", "glass")
+    assert OBJECT_NAMES == ("sphere", "glass", "cylinder")
 
 
 @pytest.mark.parametrize("kwargs", [{"wall_m": 0.05}, {"height_m": -0.1}, {"bottom_m": 0.2}, {"mass_kg": 0.0}])

@@ -1,0 +1,339 @@
+"""``exograsp demos taxonomy``: the taxonomy demonstrations of the synergy space (paper Sec. IV).
+
+The virtual operator teleoperates the simulated SVH through the real teleop loop (the
+lockstep session: exo node with passivity, teleop node with force feedback, hand node),
+once per posture of the ``taxonomy`` program (26 SVH-feasible Feix grasps, 5 open
+configurations). Each posture gets its own recorded session, on the object
+``sim_backend/postures/taxonomy_objects.toml`` names for it, placed in the hand by
+``placement`` (or in free air); the operator's ``stable_grasp`` event marks it and its
+label (``feix_01_large_diameter``, ``open_spread``) names the episode, so
+``exograsp export DIR --out DEMO`` gives one row per posture.
+
+Reach: the hand's recorded channel positions q at the mark against the posture file's
+operator joints mapped to the hand, ``q* = JointMapping.map(posture)`` (the session's
+calibration); ``DIR/reach.json`` holds, per posture, q, q*, q - q* and the outcome.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from exograsp import sim_scenario
+from hardware import svh
+from hardware.config import read_toml_table
+from sim_backend.postures import POSTURES_DIR
+
+TAXONOMY_OBJECTS = POSTURES_DIR / "taxonomy_objects.toml"
+REACH_NAME = "reach.json"
+#: Default stand height of ``tips`` objects [m]: the palm-down hand's thumb clears the table.
+TIPS_STAND_M = 0.06
+#: Smallest radius of a sized ``tips`` object [m].
+MIN_RADIUS_M = 0.01
+#: Seconds of simulated time per lockstep chunk while waiting for the operator to finish.
+CHUNK_S = 0.5
+
+
+class DemoError(Exception):
+    """A bad demonstration table or request (message says what was expected)."""
+
+
+@dataclass(frozen=True)
+class DemoObject:
+    """The object of one posture: ``kind`` sphere | cylinder | none, its ``params``
+    (``sim_backend.objects.make_<kind>`` keywords), ``place`` palm | tips, the ``fingers``
+    whose tips centre a ``tips`` object, ``offset_m`` (3,) hand frame [m], ``stand_m``: height
+    of the stand it sits on (``sim_backend.objects.on_stand``; 0 = on the table)."""
+
+    kind: str = "none"
+    params: dict = field(default_factory=dict)
+    place: str = "palm"
+    fingers: tuple[str, ...] = ()
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    stand_m: float = 0.0
+
+
+def load_objects(path: str | Path = TAXONOMY_OBJECTS) -> dict[str, DemoObject]:
+    """Posture name -> ``DemoObject`` from the table (see the TOML's header)."""
+    from sim_backend.hand_pose import TIP_FINGERS
+
+    data = read_toml_table(path, what="taxonomy object table", error=DemoError)
+    out: dict[str, DemoObject] = {}
+    for k, e in enumerate(data.get("posture", [])):
+        where = f"{Path(path).name} [[posture]] #{k + 1} ({e.get('name', '?')})"
+        keys = ("name", "object", "params", "place", "fingers", "offset_m", "stand_m")
+        if set(e) - set(keys) or "name" not in e:
+            raise DemoError(f"{where}: expected keys {', '.join(keys)}; got {sorted(e)}")
+        obj = DemoObject(kind=e.get("object", "none"), params=dict(e.get("params", {})), place=e.get("place", "palm"),
+                         fingers=tuple(e.get("fingers", ())), offset_m=tuple(float(x) for x in e.get("offset_m", (0, 0, 0))),
+                         stand_m=float(e.get("stand_m", TIPS_STAND_M if e.get("place") == "tips" else 0.0)))
+        if obj.kind not in ("none", "sphere", "cylinder") or obj.place not in ("palm", "tips"):
+            raise DemoError(f"{where}: object must be none|sphere|cylinder and place palm|tips, "
+                            f"got {obj.kind!r} / {obj.place!r}")
+        if obj.place == "tips" and (len(obj.fingers) < 2 or set(obj.fingers) - set(TIP_FINGERS)):
+            raise DemoError(f"{where}: place = 'tips' needs >= 2 fingers of {', '.join(TIP_FINGERS)}, got {obj.fingers}")
+        if len(obj.offset_m) != 3:
+            raise DemoError(f"{where}: offset_m must be 3 numbers [m], got {obj.offset_m}")
+        out[e["name"]] = obj
+    return out
+
+
+def placement(spec: DemoObject, q_target_rad, pose=None):
+    """``(SimObject | None, offset_hand_m (3,))`` for ``WristApproach``: ``palm`` keeps the
+    smoke grasp pose (+ ``offset_m``); ``tips`` moves the object's centre to the centroid c
+    of the tips of ``spec.fingers`` with the hand at ``q_target_rad`` (9,), and, when no
+    size is given, sizes it to touch them: r = mean |tip - c| - finger radius (>= ``MIN_RADIUS_M``)."""
+    from sim_backend import cli as sim_cli
+    from sim_backend.hand_pose import HandPose
+    from sim_backend.objects import make_object, on_stand
+    from sim_backend.svh_description import RADIUS_M
+
+    if spec.kind == "none":
+        return None, np.zeros(3)
+    params = dict(spec.params)
+    offset = np.asarray(spec.offset_m, float)
+    make = lambda: on_stand(make_object(spec.kind, **params), spec.stand_m) if spec.stand_m > 0 else make_object(spec.kind, **params)  # noqa: E731
+    if spec.place == "palm":
+        return make(), offset
+    pose = (pose or HandPose()).set(q_target_rad)
+    tips = np.array([pose.tip_m(f) for f in spec.fingers])
+    centre = tips.mean(axis=0)
+    if "radius_m" not in params:
+        reach = float(np.mean(np.linalg.norm(tips - centre, axis=1)))
+        params["radius_m"] = max(reach - float(np.mean([RADIUS_M[f] for f in spec.fingers])), MIN_RADIUS_M)
+    obj = make()
+    # grasp_wrist_pos_m puts grasp_h at half the object's height: move the object's centre to c instead
+    top_z, lo_z = float(obj.vertices_m[:, 2].max()), float(obj.vertices_m[:, 2].min())
+    grasp_h = np.array([sim_cli.GRASP_X_M, sim_cli.PALM_FACE_Y_M + 0.5 * top_z - sim_cli.PRESS_M, sim_cli.GRASP_Z_M])
+    centre_shift_hand = np.array([0.0, -(0.5 * (top_z + lo_z) - 0.5 * top_z), 0.0])  # world +z is hand -y
+    return obj, centre - grasp_h + offset - centre_shift_hand
+
+
+@dataclass
+class PostureRun:
+    """One posture's demonstration: where it was recorded and how close the hand came."""
+
+    label: str
+    name: str
+    kind: str  # grasp | open
+    object: str
+    recording: str
+    outcome: str
+    marked: bool
+    q_rad: list | None  # recorded channel positions at the mark (9,)
+    q_target_rad: list  # posture mapped to the hand (9,)
+    wall_s: float
+    sim_s: float
+    events: list = field(default_factory=list)
+
+    @property
+    def error_rad(self) -> np.ndarray | None:
+        return None if self.q_rad is None else np.asarray(self.q_rad) - np.asarray(self.q_target_rad)
+
+    def as_dict(self) -> dict:
+        d = dict(self.__dict__)
+        e = self.error_rad
+        d["error_deg"] = None if e is None else [round(math.degrees(x), 3) for x in e]
+        d["max_error_deg"] = None if e is None else round(float(np.degrees(np.max(np.abs(e)))), 3)
+        return d
+
+
+def taxonomy_steps(only=None):
+    """The ``taxonomy`` program and its steps (``only``: posture names / labels / Feix ids to keep)."""
+    from sim_backend.postures.loader import PostureLibrary, load_program
+
+    library = PostureLibrary()
+    program = load_program("taxonomy", library)
+    steps = list(program.steps)
+    if only:
+        keys = {str(k) for k in only}
+        posture = lambda s: library.grasp(s.grasp) if s.grasp else library.open_configuration(s.open)  # noqa: E731
+        steps = [s for s in steps if keys & {posture(s).name, posture(s).label, str(posture(s).id if s.grasp else "")}]
+        found = {posture(s).name for s in steps} | {posture(s).label for s in steps} | {str(posture(s).id) for s in steps if s.grasp}
+        if keys - found:
+            raise DemoError(f"--only: no taxonomy posture {sorted(keys - found)}; valid: names, labels or Feix ids "
+                            f"of {', '.join(s.grasp or s.open for s in program.steps)}")
+    return library, program, steps
+
+
+def run_posture(step, library, program, out_dir: Path, objects: dict[str, DemoObject], seed: int = 0,
+                calibration=None, pose=None) -> PostureRun:
+    """Record one posture: a lockstep session whose operator runs ``step`` alone (with the
+    program's timing and seed + ``seed``), on its object; returns its ``PostureRun``."""
+    from recordings.recorder import Recorder, new_session_id
+    from sim_backend.postures.loader import Program
+    from sim_backend.sim_exo import SimExo
+    from sim_backend.virtual_operator import VirtualOperator
+    from teleop.lockstep import LockstepSession
+    from teleop.mapping import JointMapping
+    from teleop.session import SessionConfig, load_or_calibrate
+
+    posture = library.grasp(step.grasp) if step.grasp else library.open_configuration(step.open)
+    spec = objects.get(posture.name, DemoObject()) if posture.kind == "grasp" else DemoObject()
+    config = sim_scenario.resolve(SessionConfig(
+        duration_s=CHUNK_S, seed=seed, object_name=spec.kind, program=f"taxonomy:{posture.name}",
+        calibration_dir=str(out_dir / "calibration")))
+    if calibration is None:
+        calibration, _ = load_or_calibrate(config, sim_scenario.virtual_calibration)
+    target = JointMapping(*calibration).map(posture.q_rad)
+    step = replace(step, require_force=spec.kind != "none")  # grasps on an object are marked by the felt force
+    one = Program(name=f"taxonomy:{posture.name}", steps=(step,), seed=program.seed + int(seed),
+                  variation_deg=program.variation_deg, start=program.start)
+    obj, offset = placement(spec, target, pose)
+    path = out_dir / f"{new_session_id()}_{posture.label}.mcap"
+
+    def recorder(bus, clock, metadata):
+        metadata["object"] = {"name": spec.kind, **({k: v for k, v in obj.params.items()} if obj else {}),
+                              "place": spec.place, "fingers": ",".join(spec.fingers)}
+        metadata["demonstration"] = {"label": posture.label, "feix_id": posture.id if posture.kind == "grasp" else 0,
+                                     "posture": posture.name, "kind": posture.kind,
+                                     "q_target_rad": [float(x) for x in target]}
+        return Recorder(bus, path, metadata, clock, urdf=_urdf())
+
+    def hand_factory(clock):
+        from sim_backend.sim_hand import SimHand
+
+        if obj is None:  # free air: the wrist stays where the scene puts it, above the table
+            return SimHand(obj=None, clock=clock), None
+        approach = sim_scenario.WristApproach(obj, clock, start_s=0.0, duration_s=config.approach_s,
+                                              offset_hand_m=offset)
+        return approach.make_driver(obj), approach
+
+    t0 = time.perf_counter()
+    session = LockstepSession(config, recorder_factory=recorder, calibration=calibration, trace=False,
+                              hand_factory=hand_factory,
+                              exo_factory=lambda clock: SimExo(operator=VirtualOperator(one, library=library), clock=clock))
+    with session:
+        operator = session.exo_driver.operator
+        limit_s = (1 + step.max_redos) * (step.rest_s + step.approach_s + step.timeout_s + step.hold_s
+                                          + step.release_s + step.close_s) + 2.0
+        sim_s = 0.0
+        while not operator.done and sim_s < limit_s:
+            session.run(CHUNK_S)
+            sim_s += CHUNK_S
+        events = [e for e in session.events if e.get("source") == "operator"]
+    wall_s = time.perf_counter() - t0
+    q, outcome = _recorded_posture(path, posture.label)
+    return PostureRun(label=posture.label, name=posture.name, kind=posture.kind, object=_describe(obj),
+                      recording=path.name, outcome=outcome, marked=q is not None,
+                      q_rad=None if q is None else [float(x) for x in q], q_target_rad=[float(x) for x in target],
+                      wall_s=round(wall_s, 3), sim_s=sim_s, events=[e.get("kind") for e in events])
+
+
+def _recorded_posture(path: Path, label: str):
+    """(channel positions (9,) at the last stable mark of a kept episode | None, outcome)."""
+    from recordings.export import rows_of
+    from recordings.reader import Recording
+
+    with Recording(path) as rec:
+        rows, _ = rows_of(rec)
+        outcomes = [ep.outcome for ep in rec.episodes()]
+    rows = [r for r in rows if r["label"] == label]
+    if not rows:
+        return None, outcomes[-1] if outcomes else "no episode"
+    return np.asarray(rows[-1]["channel_q_rad"]), rows[-1]["outcome"]
+
+
+def _describe(obj) -> str:
+    if obj is None:
+        return "free air"
+    return obj.name + "(" + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                                      for k, v in obj.params.items()) + ")"
+
+
+def _urdf() -> Path:
+    from sim_backend.svh_model import urdf_path
+
+    return Path(urdf_path())
+
+
+def run_taxonomy(out_dir: str | Path, seed: int = 0, only=None, progress: bool = True,
+                 objects_path: str | Path = TAXONOMY_OBJECTS) -> list[PostureRun]:
+    """Every posture of the taxonomy program (or ``only`` those), one recording each in
+    ``out_dir``; writes ``out_dir/reach.json`` and returns the runs."""
+    from tqdm import tqdm
+
+    from sim_backend.hand_pose import HandPose
+    from teleop.session import SessionConfig, load_or_calibrate
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    objects = load_objects(objects_path)
+    library, program, steps = taxonomy_steps(only)
+    unknown = set(objects) - {s.grasp for s in program.steps if s.grasp}
+    if unknown:
+        raise DemoError(f"{objects_path}: postures {sorted(unknown)} are not grasps of the taxonomy program")
+    calibration, _ = load_or_calibrate(SessionConfig(calibration_dir=str(out_dir / "calibration")),
+                                       sim_scenario.virtual_calibration)
+    pose, runs = HandPose(), []
+    bar = tqdm(steps, desc="taxonomy", unit="posture", disable=not progress)
+    for step in bar:
+        bar.set_postfix_str(step.grasp or step.open)
+        runs.append(run_posture(step, library, program, out_dir, objects, seed, calibration, pose))
+    (out_dir / REACH_NAME).write_text(json.dumps(
+        {"seed": seed, "channels": list(svh.CHANNEL_NAMES), "postures": [r.as_dict() for r in runs]}, indent=1))
+    return runs
+
+
+# --------------------------------------------------------------------------- CLI
+def register(subparsers) -> None:
+    import argparse
+
+    p = subparsers.add_parser("demos", help="record demonstration sets with the virtual operator",
+                              description="Demonstration sets recorded through the teleop loop.")
+    sub = p.add_subparsers(dest="demos_command", metavar="SET", required=True)
+    t = sub.add_parser("taxonomy", help="the 26 SVH-feasible Feix grasps and 5 open configurations, one recording each",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    t.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder of the recordings (and reach.json)")
+    t.add_argument("--lockstep", action="store_true",
+                   help="step the nodes in this process on a simulated clock (the only mode so far)")
+    t.add_argument("--seed", type=int, default=0, help="offset of the program's seed (posture variations; default 0)")
+    t.add_argument("--only", nargs="+", metavar="POSTURE", help="only these postures (names, labels or Feix ids)")
+    t.add_argument("--objects", type=Path, default=TAXONOMY_OBJECTS, metavar="TOML",
+                   help="posture -> object table (default: sim_backend/postures/taxonomy_objects.toml)")
+    t.add_argument("--json", action="store_true", help="print reach.json's summary as one JSON line")
+    t.set_defaults(func=_cmd_taxonomy)
+
+
+def _cmd_taxonomy(args) -> int:
+    import sys
+
+    from sim_backend.errors import SimError
+    from teleop.errors import TeleopError
+
+    if not args.lockstep:
+        print("error: real-time taxonomy demonstrations are not built yet; run with --lockstep", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        runs = run_taxonomy(args.out, seed=args.seed, only=args.only, progress=sys.stderr.isatty(),
+                            objects_path=args.objects)
+    except (DemoError, SimError, TeleopError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    summary = reach_summary(runs, time.perf_counter() - t0)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{'posture':34s}{'object':48s}{'outcome':>10s}{'max |q-q*|':>12s}")
+        for r in runs:
+            e = r.error_rad
+            err = "-" if e is None else f"{np.degrees(np.max(np.abs(e))):.1f} deg"
+            print(f"{r.label:34s}{r.object[:47]:48s}{r.outcome:>10s}{err:>12s}")
+        print(f"{summary['marked']}/{summary['postures']} postures marked in {summary['wall_s']:.0f} s; "
+              f"export them with: exograsp export {args.out} --out DEMO")
+    return 0 if summary["marked"] == summary["postures"] else 1
+
+
+def reach_summary(runs: list[PostureRun], wall_s: float) -> dict:
+    """Counts and the joint errors [deg] over the marked postures (median and max of max |q - q*|)."""
+    errs = [float(np.degrees(np.max(np.abs(r.error_rad)))) for r in runs if r.marked]
+    return {"postures": len(runs), "marked": sum(r.marked for r in runs), "wall_s": round(wall_s, 1),
+            "failed": [r.label for r in runs if not r.marked],
+            "median_max_error_deg": round(float(np.median(errs)), 2) if errs else None,
+            "max_error_deg": round(max(errs), 2) if errs else None}
