@@ -130,6 +130,7 @@ class PostureRun:
     wall_s: float
     sim_s: float
     events: list = field(default_factory=list)
+    object_attempt: dict | None = None  # the failed attempt on the object, when redone in free air
 
     @property
     def error_rad(self) -> np.ndarray | None:
@@ -162,9 +163,10 @@ def taxonomy_steps(only=None):
 
 
 def run_posture(step, library, program, out_dir: Path, objects: dict[str, DemoObject], seed: int = 0,
-                calibration=None, pose=None) -> PostureRun:
+                calibration=None, pose=None, free_air: bool = False) -> PostureRun:
     """Record one posture: a lockstep session whose operator runs ``step`` alone (with the
-    program's timing and seed + ``seed``), on its object; returns its ``PostureRun``."""
+    program's timing and seed + ``seed``), on its object (``free_air``: without it);
+    returns its ``PostureRun``."""
     from recordings.recorder import Recorder, new_session_id
     from sim_backend.postures.loader import Program
     from sim_backend.sim_exo import SimExo
@@ -174,7 +176,7 @@ def run_posture(step, library, program, out_dir: Path, objects: dict[str, DemoOb
     from teleop.session import SessionConfig, load_or_calibrate
 
     posture = library.grasp(step.grasp) if step.grasp else library.open_configuration(step.open)
-    spec = objects.get(posture.name, DemoObject()) if posture.kind == "grasp" else DemoObject()
+    spec = objects.get(posture.name, DemoObject()) if posture.kind == "grasp" and not free_air else DemoObject()
     config = sim_scenario.resolve(SessionConfig(
         duration_s=CHUNK_S, seed=seed, object_name=spec.kind, program=f"taxonomy:{posture.name}",
         calibration_dir=str(out_dir / "calibration")))
@@ -253,9 +255,11 @@ def _urdf() -> Path:
 
 
 def run_taxonomy(out_dir: str | Path, seed: int = 0, only=None, progress: bool = True,
-                 objects_path: str | Path = TAXONOMY_OBJECTS) -> list[PostureRun]:
+                 objects_path: str | Path = TAXONOMY_OBJECTS, free_air_retry: bool = True) -> list[PostureRun]:
     """Every posture of the taxonomy program (or ``only`` those), one recording each in
-    ``out_dir``; writes ``out_dir/reach.json`` and returns the runs."""
+    ``out_dir``; writes ``out_dir/reach.json`` and returns the runs. A grasp that is not
+    marked on its object is, with ``free_air_retry``, demonstrated again in free air (its
+    failed recording moved to ``out_dir/failed/``, its outcome kept in ``object_attempt``)."""
     from tqdm import tqdm
 
     from sim_backend.hand_pose import HandPose
@@ -274,7 +278,14 @@ def run_taxonomy(out_dir: str | Path, seed: int = 0, only=None, progress: bool =
     bar = tqdm(steps, desc="taxonomy", unit="posture", disable=not progress)
     for step in bar:
         bar.set_postfix_str(step.grasp or step.open)
-        runs.append(run_posture(step, library, program, out_dir, objects, seed, calibration, pose))
+        run = run_posture(step, library, program, out_dir, objects, seed, calibration, pose)
+        if not run.marked and run.kind == "grasp" and free_air_retry:
+            (out_dir / "failed").mkdir(exist_ok=True)
+            (out_dir / run.recording).rename(out_dir / "failed" / run.recording)
+            attempt = {"object": run.object, "outcome": run.outcome, "recording": f"failed/{run.recording}"}
+            run = run_posture(step, library, program, out_dir, objects, seed, calibration, pose, free_air=True)
+            run.object_attempt = attempt
+        runs.append(run)
     (out_dir / REACH_NAME).write_text(json.dumps(
         {"seed": seed, "channels": list(svh.CHANNEL_NAMES), "postures": [r.as_dict() for r in runs]}, indent=1))
     return runs
@@ -296,6 +307,8 @@ def register(subparsers) -> None:
     t.add_argument("--only", nargs="+", metavar="POSTURE", help="only these postures (names, labels or Feix ids)")
     t.add_argument("--objects", type=Path, default=TAXONOMY_OBJECTS, metavar="TOML",
                    help="posture -> object table (default: sim_backend/postures/taxonomy_objects.toml)")
+    t.add_argument("--no-free-air-retry", action="store_true",
+                   help="do not redo in free air a grasp that was not marked on its object")
     t.add_argument("--json", action="store_true", help="print reach.json's summary as one JSON line")
     t.set_defaults(func=_cmd_taxonomy)
 
@@ -312,7 +325,7 @@ def _cmd_taxonomy(args) -> int:
     t0 = time.perf_counter()
     try:
         runs = run_taxonomy(args.out, seed=args.seed, only=args.only, progress=sys.stderr.isatty(),
-                            objects_path=args.objects)
+                            objects_path=args.objects, free_air_retry=not args.no_free_air_retry)
     except (DemoError, SimError, TeleopError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -324,7 +337,8 @@ def _cmd_taxonomy(args) -> int:
         for r in runs:
             e = r.error_rad
             err = "-" if e is None else f"{np.degrees(np.max(np.abs(e))):.1f} deg"
-            print(f"{r.label:34s}{r.object[:47]:48s}{r.outcome:>10s}{err:>12s}")
+            where = r.object if not r.object_attempt else f"free air ({r.object_attempt['outcome']} on {r.object_attempt['object']})"
+            print(f"{r.label:34s}{where[:47]:48s}{r.outcome:>10s}{err:>12s}")
         print(f"{summary['marked']}/{summary['postures']} postures marked in {summary['wall_s']:.0f} s; "
               f"export them with: exograsp export {args.out} --out DEMO")
     return 0 if summary["marked"] == summary["postures"] else 1
@@ -335,5 +349,7 @@ def reach_summary(runs: list[PostureRun], wall_s: float) -> dict:
     errs = [float(np.degrees(np.max(np.abs(r.error_rad)))) for r in runs if r.marked]
     return {"postures": len(runs), "marked": sum(r.marked for r in runs), "wall_s": round(wall_s, 1),
             "failed": [r.label for r in runs if not r.marked],
+            "on_object": [r.label for r in runs if r.marked and r.object != "free air"],
+            "free_air_after_object_failed": [r.label for r in runs if r.object_attempt],
             "median_max_error_deg": round(float(np.median(errs)), 2) if errs else None,
             "max_error_deg": round(max(errs), 2) if errs else None}

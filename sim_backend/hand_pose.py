@@ -52,6 +52,8 @@ class HandPose:
         self.model = mujoco.MjModel.from_xml_path(str(mjcf_path()))
         self.data = mujoco.MjData(self.model)
         self._qadr = np.array([self.model.joint(n).qposadr[0] for n in svh.JOINT_FULL_NAMES])
+        head = self.model.vis.headlight  # the model has no light of its own
+        head.ambient[:], head.diffuse[:], head.specular[:] = (0.35,) * 3, (0.75,) * 3, (0.1,) * 3
 
     def set(self, q_channels_rad) -> "HandPose":
         """Pose the hand (joints from the channels through the couplings) and run the kinematics."""

@@ -231,3 +231,28 @@ def test_object_is_held_by_a_pinch_and_lifted(factory, grip_z_m):
     rot = np.zeros(9)
     mujoco.mju_quat2Mat(rot, qpos[3:7])
     assert rot[8] > 0.99  # tilted less than 8 degrees
+
+
+@pytest.mark.parametrize("lying", [False, True])
+def test_cylinder_has_its_volume_and_rests_still(lying):
+    r, h = 0.02, 0.1
+    obj = make_object("cylinder", radius_m=r, height_m=h, lying=lying)
+    assert is_closed(obj.faces)
+    assert obj.volume_m3() == pytest.approx(np.pi * r * r * h, rel=0.01)  # 32-gon: 0.6 % under the circle
+    ext = obj.vertices_m.max(axis=0) - obj.vertices_m.min(axis=0)
+    np.testing.assert_allclose(ext, (2 * r, h, 2 * r) if lying else (2 * r, 2 * r, h), atol=1e-9)
+    assert obj.vertices_m[:, 2].min() == pytest.approx(0.0, abs=1e-12)  # rests on its bottom
+    model, data = settle(world_xml(obj, pos_m=(0.0, 0.0, 0.001)), 1.0)
+    assert np.linalg.norm(data.qvel[:6]) < 1e-3  # lying on its side it does not roll away
+    assert data.qpos[2] + obj.mass_properties()[0][2] == pytest.approx(r if lying else h / 2, abs=1e-3)
+
+
+def test_object_on_a_stand_stays_up():
+    from sim_backend.objects import on_stand
+
+    ball = on_stand(make_sphere(radius_m=0.012, mass_kg=0.02), height_m=0.06)
+    assert ball.params["stand_m"] == 0.06
+    assert ball.vertices_m[:, 2].min() == pytest.approx(0.06)
+    model, data = settle(world_xml(ball, pos_m=(0.0, 0.0, 0.0005)), 1.5)
+    centre_z = data.qpos[2] + ball.mass_properties()[0][2]
+    assert centre_z == pytest.approx(0.06 + 0.012, abs=1e-3)  # upright on its base plate
