@@ -167,13 +167,13 @@ def run_posture(step, library, program, out_dir: Path, objects: dict[str, DemoOb
     """Record one posture: a lockstep session whose operator runs ``step`` alone (with the
     program's timing and seed + ``seed``), on its object (``free_air``: without it);
     returns its ``PostureRun``."""
+    from exograsp.lockstep import LockstepSession
+    from exograsp.session import SessionConfig, load_or_calibrate
     from recordings.recorder import Recorder, new_session_id
     from sim_backend.postures.loader import Program
     from sim_backend.sim_exo import SimExo
     from sim_backend.virtual_operator import VirtualOperator
-    from teleop.lockstep import LockstepSession
     from teleop.mapping import JointMapping
-    from teleop.session import SessionConfig, load_or_calibrate
 
     posture = library.grasp(step.grasp) if step.grasp else library.open_configuration(step.open)
     spec = objects.get(posture.name, DemoObject()) if posture.kind == "grasp" and not free_air else DemoObject()
@@ -262,8 +262,8 @@ def run_taxonomy(out_dir: str | Path, seed: int = 0, only=None, progress: bool =
     failed recording moved to ``out_dir/failed/``, its outcome kept in ``object_attempt``)."""
     from tqdm import tqdm
 
+    from exograsp.session import SessionConfig, load_or_calibrate
     from sim_backend.hand_pose import HandPose
-    from teleop.session import SessionConfig, load_or_calibrate
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
