@@ -66,7 +66,7 @@ class Built:
             if name == "exo" and self.operator_events is not None:
                 op = self.operator_events.operator
                 c["operator"] = {"program": getattr(op.program, "name", None), "seed": getattr(op.program, "seed", None)}
-            if name == "hand" and hasattr(node.driver, "obj"):
+            if name == "hand" and getattr(node.driver, "obj", None) is not None:
                 c["object"] = {"name": node.driver.obj.name, **spec_to_dict(dict(node.driver.obj.params))}
             if name == "teleop":
                 laws = node.laws
@@ -143,7 +143,9 @@ def _build_exo(spec: SessionSpec, bus, clock, built: Built) -> None:
 
 def _build_hand(spec: SessionSpec, bus, clock, built: Built) -> None:
     h = spec.hand
-    if h.driver == "sim":
+    if h.driver == "sim" and spec.scenario.object.name == "none":  # free air: the scene's wrist, no object
+        driver = _driver("hand", spec, clock, obj=None)
+    elif h.driver == "sim":
         try:
             approach = sim_scenario.WristApproach.for_object(spec.scenario.object, clock, spec.scenario.approach_s)
         except SimError as exc:  # e.g. a mesh file that cannot be read

@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 
-from exograsp import sim_scenario
 from hardware import svh
 from hardware.config import read_toml_table
 from sim_backend.postures import POSTURES_DIR
@@ -162,56 +161,64 @@ def taxonomy_steps(only=None):
     return library, program, steps
 
 
+def program_toml(name: str, step, program) -> str:
+    """The one-step program of a posture, as a TOML file ``load_program`` reads: ``step``'s
+    fields, the taxonomy program's seed, posture variation and start (the session's
+    ``session.seed`` is added to the seed by the operator's builder)."""
+    from dataclasses import fields
+
+    from teleop.calibration import toml_value
+
+    lines = [f"name = {toml_value(name)}", f"seed = {program.seed}",
+             f"variation_deg = {program.variation_deg!r}", f"start = {toml_value(program.start)}", "", "[[step]]"]
+    lines += [f"{f.name} = {toml_value(getattr(step, f.name))}" for f in fields(step)]
+    return "\n".join(lines) + "\n"
+
+
 def run_posture(step, library, program, out_dir: Path, objects: dict[str, DemoObject], seed: int = 0,
-                calibration=None, pose=None, free_air: bool = False) -> PostureRun:
-    """Record one posture: a lockstep session whose operator runs ``step`` alone (with the
-    program's timing and seed + ``seed``), on its object (``free_air``: without it);
-    returns its ``PostureRun``."""
+                pose=None, free_air: bool = False, spec_path=None, sets=()) -> PostureRun:
+    """Record one posture: a lockstep session (built from its ``SessionSpec``: ``spec_path``,
+    ``sets``, then this posture's program, object and calibration folder) whose operator runs
+    ``step`` alone (the program's timing, seed + ``seed``), on its object (``free_air``:
+    without it); returns its ``PostureRun``."""
     from exograsp.lockstep import LockstepSession
-    from exograsp.session import SessionConfig, load_or_calibrate
+    from exograsp.spec_io import load_spec
     from recordings.recorder import Recorder, new_session_id
-    from sim_backend.postures.loader import Program
-    from sim_backend.sim_exo import SimExo
-    from sim_backend.virtual_operator import VirtualOperator
-    from teleop.mapping import JointMapping
+    from sim_backend.svh_model import urdf_path
 
     posture = library.grasp(step.grasp) if step.grasp else library.open_configuration(step.open)
-    spec = objects.get(posture.name, DemoObject()) if posture.kind == "grasp" and not free_air else DemoObject()
-    config = sim_scenario.resolve(SessionConfig(
-        duration_s=CHUNK_S, seed=seed, object_name=spec.kind, program=f"taxonomy:{posture.name}",
-        calibration_dir=str(out_dir / "calibration")))
-    if calibration is None:
-        calibration, _ = load_or_calibrate(config, sim_scenario.virtual_calibration)
-    target = JointMapping(*calibration).map(posture.q_rad)
-    step = replace(step, require_force=spec.kind != "none")  # grasps on an object are marked by the felt force
-    one = Program(name=f"taxonomy:{posture.name}", steps=(step,), seed=program.seed + int(seed),
-                  variation_deg=program.variation_deg, start=program.start)
-    obj, offset = placement(spec, target, pose)
+    spec_obj = objects.get(posture.name, DemoObject()) if posture.kind == "grasp" and not free_air else DemoObject()
+    step = replace(step, require_force=spec_obj.kind != "none")  # grasps on an object are marked by the felt force
+    programs = out_dir / "programs"
+    programs.mkdir(parents=True, exist_ok=True)
+    program_path = programs / f"{posture.label}.toml"
+    program_path.write_text(program_toml(f"taxonomy:{posture.name}", step, program))
+    values = {"session.duration_s": CHUNK_S, "scenario.program": str(program_path),
+              "operator.calibration_dir": str(out_dir / "calibration"), "session.seed": int(seed)}
+    spec = load_spec(spec_path, sets, values={**values, "scenario.object.name": "none"})
+    session = LockstepSession(spec, trace=False)  # calibrates the operator when its file is missing
+    target = session.teleop.laws.mapping.map(posture.q_rad)  # q*: the posture through the session's mapping
+    session.close()
+    obj, offset = placement(spec_obj, target, pose)
+    if obj is not None:
+        obj_values = {f"scenario.object.{k}": v for k, v in spec_obj.params.items()}
+        obj_values.update({"scenario.object.name": spec_obj.kind, "scenario.object.stand_m": spec_obj.stand_m,
+                           "scenario.object.offset_m": [float(x) for x in offset]})
+        if "radius_m" in obj.params:
+            obj_values["scenario.object.radius_m"] = float(obj.params["radius_m"])
+        spec = load_spec(spec_path, sets, values={**values, **obj_values})
     path = out_dir / f"{new_session_id()}_{posture.label}.mcap"
 
     def recorder(bus, clock, metadata):
-        metadata["object"] = {"name": spec.kind, **({k: v for k, v in obj.params.items()} if obj else {}),
-                              "place": spec.place, "fingers": ",".join(spec.fingers)}
+        metadata["object"].update(place=spec_obj.place, fingers=",".join(spec_obj.fingers))
         metadata["demonstration"] = {"label": posture.label, "feix_id": posture.id if posture.kind == "grasp" else 0,
                                      "posture": posture.name, "kind": posture.kind,
                                      "q_target_rad": [float(x) for x in target]}
-        return Recorder(bus, path, metadata, clock, urdf=_urdf())
-
-    def hand_factory(clock):
-        from sim_backend.sim_hand import SimHand
-
-        if obj is None:  # free air: the wrist stays where the scene puts it, above the table
-            return SimHand(obj=None, clock=clock), None
-        approach = sim_scenario.WristApproach(obj, clock, start_s=0.0, duration_s=config.approach_s,
-                                              offset_hand_m=offset)
-        return approach.make_driver(obj), approach
+        return Recorder(bus, path, metadata, clock, urdf=Path(urdf_path()))
 
     t0 = time.perf_counter()
-    session = LockstepSession(config, recorder_factory=recorder, calibration=calibration, trace=False,
-                              hand_factory=hand_factory,
-                              exo_factory=lambda clock: SimExo(operator=VirtualOperator(one, library=library), clock=clock))
-    with session:
-        operator = session.exo_driver.operator
+    with LockstepSession(spec, recorder_factory=recorder, trace=False) as session:
+        operator = session.built.operator_events.operator
         limit_s = (1 + step.max_redos) * (step.rest_s + step.approach_s + step.timeout_s + step.hold_s
                                           + step.release_s + step.close_s) + 2.0
         sim_s = 0.0
@@ -248,21 +255,17 @@ def _describe(obj) -> str:
                                       for k, v in obj.params.items()) + ")"
 
 
-def _urdf() -> Path:
-    from sim_backend.svh_model import urdf_path
-
-    return Path(urdf_path())
-
-
 def run_taxonomy(out_dir: str | Path, seed: int = 0, only=None, progress: bool = True,
-                 objects_path: str | Path = TAXONOMY_OBJECTS, free_air_retry: bool = True) -> list[PostureRun]:
+                 objects_path: str | Path = TAXONOMY_OBJECTS, free_air_retry: bool = True,
+                 spec_path=None, sets=()) -> list[PostureRun]:
     """Every posture of the taxonomy program (or ``only`` those), one recording each in
-    ``out_dir``; writes ``out_dir/reach.json`` and returns the runs. A grasp that is not
+    ``out_dir``, the sessions built from the spec ``spec_path`` with ``sets`` (defaults
+    without); the operator calibrates in the first session (``out_dir/calibration``);
+    writes ``out_dir/reach.json`` and returns the runs. A grasp that is not
     marked on its object is, with ``free_air_retry``, demonstrated again in free air (its
     failed recording moved to ``out_dir/failed/``, its outcome kept in ``object_attempt``)."""
     from tqdm import tqdm
 
-    from exograsp.session import SessionConfig, load_or_calibrate
     from sim_backend.hand_pose import HandPose
 
     out_dir = Path(out_dir)
@@ -272,18 +275,17 @@ def run_taxonomy(out_dir: str | Path, seed: int = 0, only=None, progress: bool =
     unknown = set(objects) - {s.grasp for s in program.steps if s.grasp}
     if unknown:
         raise DemoError(f"{objects_path}: postures {sorted(unknown)} are not grasps of the taxonomy program")
-    calibration, _ = load_or_calibrate(SessionConfig(calibration_dir=str(out_dir / "calibration")),
-                                       sim_scenario.virtual_calibration)
     pose, runs = HandPose(), []
+    kw = {"seed": seed, "pose": pose, "spec_path": spec_path, "sets": sets}
     bar = tqdm(steps, desc="taxonomy", unit="posture", disable=not progress)
     for step in bar:
         bar.set_postfix_str(step.grasp or step.open)
-        run = run_posture(step, library, program, out_dir, objects, seed, calibration, pose)
+        run = run_posture(step, library, program, out_dir, objects, **kw)
         if not run.marked and run.kind == "grasp" and free_air_retry:
             (out_dir / "failed").mkdir(exist_ok=True)
             (out_dir / run.recording).rename(out_dir / "failed" / run.recording)
             attempt = {"object": run.object, "outcome": run.outcome, "recording": f"failed/{run.recording}"}
-            run = run_posture(step, library, program, out_dir, objects, seed, calibration, pose, free_air=True)
+            run = run_posture(step, library, program, out_dir, objects, free_air=True, **kw)
             run.object_attempt = attempt
         runs.append(run)
     (out_dir / REACH_NAME).write_text(json.dumps(
@@ -309,6 +311,10 @@ def register(subparsers) -> None:
                    help="posture -> object table (default: sim_backend/postures/taxonomy_objects.toml)")
     t.add_argument("--no-free-air-retry", action="store_true",
                    help="do not redo in free air a grasp that was not marked on its object")
+    t.add_argument("--spec", type=Path, default=None, metavar="TOML",
+                   help="session spec of every posture's session (program, object, calibration folder: set here)")
+    t.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a spec value, e.g. teleop.feedback_gain=2 (repeatable)")
     t.add_argument("--json", action="store_true", help="print reach.json's summary as one JSON line")
     t.set_defaults(func=_cmd_taxonomy)
 
@@ -325,7 +331,8 @@ def _cmd_taxonomy(args) -> int:
     t0 = time.perf_counter()
     try:
         runs = run_taxonomy(args.out, seed=args.seed, only=args.only, progress=sys.stderr.isatty(),
-                            objects_path=args.objects, free_air_retry=not args.no_free_air_retry)
+                            objects_path=args.objects, free_air_retry=not args.no_free_air_retry,
+                            spec_path=args.spec, sets=args.sets)
     except (DemoError, SimError, TeleopError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -21,7 +21,7 @@ from hardware import uhex
 from hardware.clock import Clock, SimClock
 from hardware.uhex_kinematics import HUMAN_LOWER_RAD, HUMAN_UPPER_RAD, UHexKinematics
 from sim_backend import cli as sim_cli
-from sim_backend.objects import make_object
+from sim_backend.objects import make_object, on_stand
 from sim_backend.postures.loader import load_program
 from sim_backend.scene import SceneConfig, palm_down_quat_wxyz
 from sim_backend.sim_exo import SimExo
@@ -123,10 +123,13 @@ class WristApproach:
 
     @classmethod
     def for_object(cls, spec, clock, duration_s: float, start_s: float | None = None) -> "WristApproach":
-        """The approach onto the object of ``spec`` (an ``ObjectSpec``) with its grasp offset."""
+        """The approach onto the object of ``spec`` (an ``ObjectSpec``, on its stand) with its
+        grasp offset (``spec.offset_m``, else the object's default)."""
         obj = make_object(spec.name, **spec.params())
-        return cls(obj, clock, start_s=start_s, duration_s=duration_s,
-                   offset_hand_m=GRASP_OFFSET_FOR_OBJECT.get(spec.name, (0.0, 0.0, 0.0)))
+        if spec.stand_m > 0:
+            obj = on_stand(obj, spec.stand_m)
+        offset = spec.offset_m or GRASP_OFFSET_FOR_OBJECT.get(spec.name, (0.0, 0.0, 0.0))
+        return cls(obj, clock, start_s=start_s, duration_s=duration_s, offset_hand_m=offset)
 
     def hand_config(self, base=None):
         """``base`` (a ``SimHandConfig``, default one) whose scene starts the wrist above

@@ -103,11 +103,14 @@ class OperatorSpec:
 class ObjectSpec:
     """``[scenario.object]``: the object on the table (simulated hand only).
 
-    ``name``: ``sphere``, ``glass`` or the path of a mesh file (.obj/.stl/.ply). Sphere:
-    ``radius_m`` (0.035). Glass: ``height_m`` (0.12), ``top_diameter_m`` (0.075),
-    ``bottom_diameter_m`` (0.06), ``wall_m`` (0.004). Mesh: ``mesh_scale`` (1.0),
+    ``name``: ``sphere``, ``glass``, ``cylinder``, the path of a mesh file (.obj/.stl/.ply)
+    or ``none`` (free air). Sphere: ``radius_m`` (0.035). Glass: ``height_m`` (0.12),
+    ``top_diameter_m`` (0.075), ``bottom_diameter_m`` (0.06), ``wall_m`` (0.004). Cylinder:
+    ``radius_m``, ``height_m``, ``lying`` (False: standing). Mesh: ``mesh_scale`` (1.0),
     ``mesh_collision`` ("hull" or "decompose"). All: ``mass_kg`` (0: the kind's default,
-    0.1 kg, glass 0.15 kg), ``friction`` (1.0)."""
+    0.1 kg, glass 0.15 kg), ``friction`` (1.0), ``stand_m`` (0: on the table; else the
+    height of the stand it sits on, ``sim_backend.objects.on_stand``), ``offset_m`` (the
+    hand-frame offset [m] of the grasp pose; empty: the object's default)."""
 
     name: str = "glass"
     radius_m: float = 0.035
@@ -119,21 +122,29 @@ class ObjectSpec:
     mesh_collision: str = "hull"
     mass_kg: float = 0.0
     friction: float = 1.0
+    lying: bool = False
+    stand_m: float = 0.0
+    offset_m: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        if self.name not in OBJECT_NAMES and Path(self.name).suffix.lower() not in MESH_SUFFIXES:
-            raise SpecError(f"scenario.object.name: unknown object {self.name!r}; valid: {', '.join(OBJECT_NAMES)} "
+        if len(self.offset_m) not in (0, 3) or self.stand_m < 0:
+            raise SpecError(f"scenario.object: offset_m must be empty or 3 numbers [m] and stand_m >= 0, "
+                            f"got {self.offset_m!r}, {self.stand_m!r}")
+        if self.name != "none" and self.name not in OBJECT_NAMES and Path(self.name).suffix.lower() not in MESH_SUFFIXES:
+            raise SpecError(f"scenario.object.name: unknown object {self.name!r}; valid: none, {', '.join(OBJECT_NAMES)} "
                             f"or the path of a mesh file ({'/'.join(MESH_SUFFIXES)})")
 
     @property
     def kind(self) -> str:
-        return self.name if self.name in ("sphere", "glass") else "mesh"
+        return self.name if self.name in ("sphere", "glass", "cylinder", "none") else "mesh"
 
     def params(self) -> dict:
         """``sim_backend.objects.make_object(name, **params())`` of this kind."""
         own = {"sphere": {"radius_m": self.radius_m},
                "glass": {"height_m": self.height_m, "top_diameter_m": self.top_diameter_m,
                          "bottom_diameter_m": self.bottom_diameter_m, "wall_m": self.wall_m},
+               "cylinder": {"radius_m": self.radius_m, "height_m": self.height_m, "lying": self.lying},
+               "none": {},
                "mesh": {"scale": self.mesh_scale, "collision": self.mesh_collision}}[self.kind]
         return {**own, **({"mass_kg": self.mass_kg} if self.mass_kg > 0 else {}), "friction": self.friction}
 
