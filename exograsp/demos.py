@@ -30,8 +30,8 @@ from sim_backend.postures import POSTURES_DIR
 
 TAXONOMY_OBJECTS = POSTURES_DIR / "taxonomy_objects.toml"
 REACH_NAME = "reach.json"
-#: Default stand height of ``tips`` objects [m]: the palm-down hand's thumb clears the table.
-TIPS_STAND_M = 0.06
+#: Default stand height of the objects [m]: the palm-down hand's fingers clear the table.
+STAND_M = 0.06
 #: Smallest radius of a sized ``tips`` object [m].
 MIN_RADIUS_M = 0.01
 #: Seconds of simulated time per lockstep chunk while waiting for the operator to finish.
@@ -70,7 +70,7 @@ def load_objects(path: str | Path = TAXONOMY_OBJECTS) -> dict[str, DemoObject]:
             raise DemoError(f"{where}: expected keys {', '.join(keys)}; got {sorted(e)}")
         obj = DemoObject(kind=e.get("object", "none"), params=dict(e.get("params", {})), place=e.get("place", "palm"),
                          fingers=tuple(e.get("fingers", ())), offset_m=tuple(float(x) for x in e.get("offset_m", (0, 0, 0))),
-                         stand_m=float(e.get("stand_m", TIPS_STAND_M if e.get("place") == "tips" else 0.0)))
+                         stand_m=float(e.get("stand_m", STAND_M)))
         if obj.kind not in ("none", "sphere", "cylinder") or obj.place not in ("palm", "tips"):
             raise DemoError(f"{where}: object must be none|sphere|cylinder and place palm|tips, "
                             f"got {obj.kind!r} / {obj.place!r}")
@@ -176,7 +176,7 @@ def program_toml(name: str, step, program) -> str:
 
 
 def run_posture(step, library, program, out_dir: Path, objects: dict[str, DemoObject], seed: int = 0,
-                pose=None, free_air: bool = False, spec_path=None, sets=()) -> PostureRun:
+                pose=None, free_air: bool = False, spec_path=None, sets=(), realtime: bool = False) -> PostureRun:
     """Record one posture: a lockstep session (built from its ``SessionSpec``: ``spec_path``,
     ``sets``, then this posture's program, object and calibration folder) whose operator runs
     ``step`` alone (the program's timing, seed + ``seed``), on its object (``free_air``:
@@ -216,22 +216,45 @@ def run_posture(step, library, program, out_dir: Path, objects: dict[str, DemoOb
                                      "q_target_rad": [float(x) for x in target]}
         return Recorder(bus, path, metadata, clock, urdf=Path(urdf_path()))
 
+    limit_s = (1 + step.max_redos) * (step.rest_s + step.approach_s + step.timeout_s + step.hold_s
+                                      + step.release_s + step.close_s) + 2.0
     t0 = time.perf_counter()
-    with LockstepSession(spec, recorder_factory=recorder, trace=False) as session:
-        operator = session.built.operator_events.operator
-        limit_s = (1 + step.max_redos) * (step.rest_s + step.approach_s + step.timeout_s + step.hold_s
-                                          + step.release_s + step.close_s) + 2.0
-        sim_s = 0.0
-        while not operator.done and sim_s < limit_s:
-            session.run(CHUNK_S)
-            sim_s += CHUNK_S
-        events = [e for e in session.events if e.get("source") == "operator"]
+    if realtime:  # one process per node on loopback Zenoh, for the worst-case duration
+        path, sim_s, events = _run_realtime(replace(spec, session=replace(spec.session, duration_s=limit_s)),
+                                            out_dir, posture.label)
+    else:
+        with LockstepSession(spec, recorder_factory=recorder, trace=False) as session:
+            operator = session.built.operator_events.operator
+            sim_s = 0.0
+            while not operator.done and sim_s < limit_s:
+                session.run(CHUNK_S)
+                sim_s += CHUNK_S
+            events = [e for e in session.events if e.get("source") == "operator"]
     wall_s = time.perf_counter() - t0
     q, outcome = _recorded_posture(path, posture.label)
     return PostureRun(label=posture.label, name=posture.name, kind=posture.kind, object=_describe(obj),
                       recording=path.name, outcome=outcome, marked=q is not None,
                       q_rad=None if q is None else [float(x) for x in q], q_target_rad=[float(x) for x in target],
                       wall_s=round(wall_s, 3), sim_s=sim_s, events=[e.get("kind") for e in events])
+
+
+def _run_realtime(spec, out_dir: Path, label: str):
+    """A real-time session of ``spec`` (``exograsp.session.RealtimeSession``) recorded as
+    ``out_dir/<session-id>_<label>.mcap``: ``(recording, duration_s, operator event kinds)``."""
+    import io
+
+    from exograsp.session import RealtimeSession
+    from exograsp.sim_scenario import virtual_calibration
+    from recordings.recorder import new_session_id
+
+    session = RealtimeSession(spec, out_dir=out_dir, session_id=f"{new_session_id()}_{label}",
+                              calibrate=virtual_calibration, status_stream=io.StringIO())
+    result = session.run()
+    if result.died or result.recording is None:
+        raise DemoError(f"{label}: the real-time session failed (nodes that died: {result.died}); "
+                        f"see the node logs in {out_dir}")
+    events = [e for e in result.events if e.get("source") == "operator"]
+    return Path(result.recording), spec.session.duration_s, events
 
 
 def _recorded_posture(path: Path, label: str):
@@ -257,7 +280,7 @@ def _describe(obj) -> str:
 
 def run_taxonomy(out_dir: str | Path, seed: int = 0, only=None, progress: bool = True,
                  objects_path: str | Path = TAXONOMY_OBJECTS, free_air_retry: bool = True,
-                 spec_path=None, sets=()) -> list[PostureRun]:
+                 spec_path=None, sets=(), realtime: bool = False) -> list[PostureRun]:
     """Every posture of the taxonomy program (or ``only`` those), one recording each in
     ``out_dir``, the sessions built from the spec ``spec_path`` with ``sets`` (defaults
     without); the operator calibrates in the first session (``out_dir/calibration``);
@@ -276,7 +299,7 @@ def run_taxonomy(out_dir: str | Path, seed: int = 0, only=None, progress: bool =
     if unknown:
         raise DemoError(f"{objects_path}: postures {sorted(unknown)} are not grasps of the taxonomy program")
     pose, runs = HandPose(), []
-    kw = {"seed": seed, "pose": pose, "spec_path": spec_path, "sets": sets}
+    kw = {"seed": seed, "pose": pose, "spec_path": spec_path, "sets": sets, "realtime": realtime}
     bar = tqdm(steps, desc="taxonomy", unit="posture", disable=not progress)
     for step in bar:
         bar.set_postfix_str(step.grasp or step.open)
@@ -304,7 +327,8 @@ def register(subparsers) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     t.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder of the recordings (and reach.json)")
     t.add_argument("--lockstep", action="store_true",
-                   help="step the nodes in this process on a simulated clock (the only mode so far)")
+                   help="step the nodes in this process on a simulated clock (deterministic, as fast as the "
+                        "CPU allows); default: real time, one process per node, each posture for its worst-case time")
     t.add_argument("--seed", type=int, default=0, help="offset of the program's seed (posture variations; default 0)")
     t.add_argument("--only", nargs="+", metavar="POSTURE", help="only these postures (names, labels or Feix ids)")
     t.add_argument("--objects", type=Path, default=TAXONOMY_OBJECTS, metavar="TOML",
@@ -325,14 +349,11 @@ def _cmd_taxonomy(args) -> int:
     from sim_backend.errors import SimError
     from teleop.errors import TeleopError
 
-    if not args.lockstep:
-        print("error: real-time taxonomy demonstrations are not built yet; run with --lockstep", file=sys.stderr)
-        return 2
     t0 = time.perf_counter()
     try:
         runs = run_taxonomy(args.out, seed=args.seed, only=args.only, progress=sys.stderr.isatty(),
                             objects_path=args.objects, free_air_retry=not args.no_free_air_retry,
-                            spec_path=args.spec, sets=args.sets)
+                            spec_path=args.spec, sets=args.sets, realtime=not args.lockstep)
     except (DemoError, SimError, TeleopError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

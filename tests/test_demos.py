@@ -2,6 +2,7 @@
 set regenerated end to end (demos taxonomy -> export -> synergies fit / report)."""
 
 import json
+from dataclasses import replace
 import subprocess
 import sys
 
@@ -125,3 +126,33 @@ def test_demonstration_set_end_to_end(tmp_path):
     img = np.asarray(Image.open(out / "synergy_1.png").convert("L"), dtype=float)
     w = img.shape[1] // 3
     assert np.abs(img[:, :w] - img[:, 2 * w: 3 * w]).mean() > 2
+
+
+def test_spec_object_cylinder_on_a_stand_with_an_offset():
+    """scenario.object: the cylinder kind, its stand and the grasp offset reach the wrist approach."""
+    from exograsp.sim_scenario import WristApproach
+    from exograsp.spec import SpecError
+    from exograsp.spec_io import load_spec
+    from hardware.clock import SimClock
+
+    o = load_spec(values={"scenario.object.name": "cylinder", "scenario.object.radius_m": 0.02,
+                          "scenario.object.height_m": 0.1, "scenario.object.lying": True,
+                          "scenario.object.stand_m": 0.06, "scenario.object.offset_m": [0.0, 0.0, 0.01]}).scenario.object
+    a = WristApproach.for_object(o, SimClock(), 0.5)
+    assert a.obj.params == {"radius_m": 0.02, "height_m": 0.1, "lying": True, "stand_m": 0.06}
+    plain = WristApproach.for_object(replace(o, offset_m=()), SimClock(), 0.5)
+    # the offset moves the hand's grasp point by +1 cm along the fingers: the wrist 1 cm back (world -x)
+    np.testing.assert_allclose(a.grasp_pos_m - plain.grasp_pos_m, (-0.01, 0.0, 0.0), atol=1e-12)
+    assert load_spec(values={"scenario.object.name": "none"}).scenario.object.params() == {"friction": 1.0}
+    with pytest.raises(SpecError, match="offset_m"):
+        load_spec(values={"scenario.object.offset_m": [0.0, 0.01]})
+
+
+@pytest.mark.slow
+def test_demos_in_real_time_record_the_posture(tmp_path):
+    """Without --lockstep: the same posture through node processes on loopback Zenoh."""
+    summary = json.loads(_cli("demos", "taxonomy", "--out", tmp_path, "--only", "flat_hand", "--json"))
+    assert summary["marked"] == summary["postures"] == 1, summary
+    (run,) = json.loads((tmp_path / "reach.json").read_text())["postures"]
+    assert run["label"] == "open_flat_hand" and (tmp_path / run["recording"]).exists()
+    assert run["max_error_deg"] <= FREE_AIR_TOL_DEG
