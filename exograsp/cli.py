@@ -22,7 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "sim_backend.cli",
     "learning.cli",
     "learning.synergy_cli",
-    "exograsp.demos",
+    "exograsp.demos_cli",
 )
 
 

@@ -94,21 +94,22 @@ def write_report(space, out_dir, source: str = "") -> Path:
     cumulative = np.cumsum(space.all_explained_variance_ratio_)
     lines = [
         "# Synergy space", "",
-        f"{space.n_samples_} postures{f' ({source})' if source else ''}; {space.n_components} synergies kept. "
-        "PCA of the 9 SVH channel positions (paper Sec. IV, Eq. 1-2).", "",
+        (f"{space.n_samples_} postures{f' ({source})' if source else ''}; {space.n_components} synergies kept. "
+         "PCA of the 9 SVH channel positions (paper Sec. IV, Eq. 1-2)."), "",
         "| l | per component | cumulative | paper (SVH) | humans |", "|---|---|---|---|---|",
         *[f"| {i + 1} | {100 * r:.1f} % | {100 * c:.1f} % | {_pct(PAPER_SVH.get(i + 1))} | {_pct(HUMAN.get(i + 1))} |"
           for i, (r, c) in enumerate(zip(space.all_explained_variance_ratio_, cumulative))],
         "", "![scree plot](scree.png)", "",
         f"## The hand along the synergies (rendered offscreen, MUJOCO_GL={backend})", "",
-        "Each picture: q = q̄ + t σ L_k for t = −2, 0, +2 (σ the synergy's standard deviation over the "
-        "demonstrations), channels clipped to the SVH limits.", "",
+        ("Each picture: q = q̄ + t σ L_k for t = −2, 0, +2 (σ the synergy's standard deviation over the "
+         "demonstrations), channels clipped to the SVH limits."), "",
     ]
     for k, name in enumerate(pictures):
         top = np.argsort(-np.abs(space.components_[k]))[:3]
         moves = ", ".join(f"{svh.CHANNEL_NAMES[i]} {space.components_[k, i]:+.2f}" for i in top)
-        lines += [f"### Synergy {k + 1}", "", f"Largest loadings: {moves}; σ = "
-                  f"{np.degrees(np.sqrt(space.explained_variance_[k])):.1f} deg.", "", f"![synergy {k + 1}]({name})", ""]
+        sigma_deg = np.degrees(np.sqrt(space.explained_variance_[k]))
+        lines += [f"### Synergy {k + 1}", "", f"Largest loadings: {moves}; σ = {sigma_deg:.1f} deg.", "",
+                  f"![synergy {k + 1}]({name})", ""]
     page = out / "README.md"
     page.write_text("\n".join(lines))
     return page

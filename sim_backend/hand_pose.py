@@ -34,7 +34,7 @@ def offscreen_gl() -> str:
         return os.environ.get("MUJOCO_GL", "glfw")
     for backend in ("egl", "osmesa"):
         env = {**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend}
-        if subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, timeout=60).returncode == 0:
+        if subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, timeout=60, check=False).returncode == 0:
             os.environ["MUJOCO_GL"] = os.environ["PYOPENGL_PLATFORM"] = backend
             return backend
     return ""
@@ -55,7 +55,7 @@ class HandPose:
         head = self.model.vis.headlight  # the model has no light of its own
         head.ambient[:], head.diffuse[:], head.specular[:] = (0.35,) * 3, (0.75,) * 3, (0.1,) * 3
 
-    def set(self, q_channels_rad) -> "HandPose":
+    def set(self, q_channels_rad) -> HandPose:
         """Pose the hand (joints from the channels through the couplings) and run the kinematics."""
         q = np.asarray(q_channels_rad, dtype=float).reshape(-1)
         if q.shape != (svh.N_CHANNELS,) or not np.all(np.isfinite(q)):

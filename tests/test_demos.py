@@ -2,15 +2,21 @@
 set regenerated end to end (demos taxonomy -> export -> synergies fit / report)."""
 
 import json
-from dataclasses import replace
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from exograsp.demos import MIN_RADIUS_M, DemoObject, load_objects, placement, taxonomy_steps
+from exograsp.demos import (
+    MIN_RADIUS_M,
+    DemoObject,
+    load_objects,
+    placement,
+    taxonomy_steps,
+)
 from hardware import svh
 from sim_backend import cli as sim_cli
 from sim_backend.hand_pose import HandPose
@@ -67,7 +73,7 @@ def test_palm_object_keeps_the_smoke_grasp_pose():
 
 
 def _cli(*args, timeout=900):
-    p = subprocess.run([sys.executable, "-m", "exograsp", *map(str, args)], capture_output=True, text=True,
+    p = subprocess.run([sys.executable, "-m", "exograsp", *map(str, args)], capture_output=True, text=True, check=False,
                        timeout=timeout)
     assert p.returncode == 0, f"exograsp {' '.join(map(str, args))} failed:\n{p.stdout}\n{p.stderr}"
     return p.stdout
