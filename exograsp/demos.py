@@ -16,19 +16,34 @@ calibration); ``DIR/reach.json`` holds, per posture, q, q*, q - q* and the outco
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from exograsp.lockstep import LockstepSession
+from exograsp.session import RealtimeSession
+from exograsp.sim_scenario import virtual_calibration
+from exograsp.spec_io import load_spec
 from hardware import svh
 from hardware.config import read_toml_table
-from sim_backend.postures import POSTURES_DIR
+from recordings.export import rows_of
+from recordings.reader import Recording
+from recordings.recorder import Recorder, new_session_id
+from sim_backend import cli as sim_cli
+from sim_backend.hand_pose import TIP_FINGERS, HandPose
+from sim_backend.objects import make_object, on_stand
+from sim_backend.postures import TAXONOMY_OBJECTS
+from sim_backend.postures.loader import PostureLibrary, load_program
+from sim_backend.svh_description import RADIUS_M
+from sim_backend.svh_model import urdf_path
+from teleop.calibration import toml_value
 
-TAXONOMY_OBJECTS = POSTURES_DIR / "taxonomy_objects.toml"
 REACH_NAME = "reach.json"
 #: Default stand height of the objects [m]: the palm-down hand's fingers clear the table.
 STAND_M = 0.06
@@ -59,7 +74,6 @@ class DemoObject:
 
 def load_objects(path: str | Path = TAXONOMY_OBJECTS) -> dict[str, DemoObject]:
     """Posture name -> ``DemoObject`` from the table (see the TOML's header)."""
-    from sim_backend.hand_pose import TIP_FINGERS
 
     data = read_toml_table(path, what="taxonomy object table", error=DemoError)
     out: dict[str, DemoObject] = {}
@@ -87,10 +101,6 @@ def placement(spec: DemoObject, q_target_rad, pose=None):
     smoke grasp pose (+ ``offset_m``); ``tips`` moves the object's centre to the centroid c
     of the tips of ``spec.fingers`` with the hand at ``q_target_rad`` (9,), and, when no
     size is given, sizes it to touch them: r = mean |tip - c| - finger radius (>= ``MIN_RADIUS_M``)."""
-    from sim_backend import cli as sim_cli
-    from sim_backend.hand_pose import HandPose
-    from sim_backend.objects import make_object, on_stand
-    from sim_backend.svh_description import RADIUS_M
 
     if spec.kind == "none":
         return None, np.zeros(3)
@@ -145,7 +155,6 @@ class PostureRun:
 
 def taxonomy_steps(only=None):
     """The ``taxonomy`` program and its steps (``only``: posture names / labels / Feix ids to keep)."""
-    from sim_backend.postures.loader import PostureLibrary, load_program
 
     library = PostureLibrary()
     program = load_program("taxonomy", library)
@@ -165,9 +174,7 @@ def program_toml(name: str, step, program) -> str:
     """The one-step program of a posture, as a TOML file ``load_program`` reads: ``step``'s
     fields, the taxonomy program's seed, posture variation and start (the session's
     ``session.seed`` is added to the seed by the operator's builder)."""
-    from dataclasses import fields
 
-    from teleop.calibration import toml_value
 
     lines = [f"name = {toml_value(name)}", f"seed = {program.seed}",
              f"variation_deg = {program.variation_deg!r}", f"start = {toml_value(program.start)}", "", "[[step]]"]
@@ -181,10 +188,6 @@ def run_posture(step, library, program, out_dir: Path, objects: dict[str, DemoOb
     ``sets``, then this posture's program, object and calibration folder) whose operator runs
     ``step`` alone (the program's timing, seed + ``seed``), on its object (``free_air``:
     without it); returns its ``PostureRun``."""
-    from exograsp.lockstep import LockstepSession
-    from exograsp.spec_io import load_spec
-    from recordings.recorder import Recorder, new_session_id
-    from sim_backend.svh_model import urdf_path
 
     posture = library.grasp(step.grasp) if step.grasp else library.open_configuration(step.open)
     spec_obj = objects.get(posture.name, DemoObject()) if posture.kind == "grasp" and not free_air else DemoObject()
@@ -241,11 +244,7 @@ def run_posture(step, library, program, out_dir: Path, objects: dict[str, DemoOb
 def _run_realtime(spec, out_dir: Path, label: str):
     """A real-time session of ``spec`` (``exograsp.session.RealtimeSession``) recorded as
     ``out_dir/<session-id>_<label>.mcap``: ``(recording, duration_s, operator event kinds)``."""
-    import io
 
-    from exograsp.session import RealtimeSession
-    from exograsp.sim_scenario import virtual_calibration
-    from recordings.recorder import new_session_id
 
     session = RealtimeSession(spec, out_dir=out_dir, session_id=f"{new_session_id()}_{label}",
                               calibrate=virtual_calibration, status_stream=io.StringIO())
@@ -259,8 +258,6 @@ def _run_realtime(spec, out_dir: Path, label: str):
 
 def _recorded_posture(path: Path, label: str):
     """(channel positions (9,) at the last stable mark of a kept episode | None, outcome)."""
-    from recordings.export import rows_of
-    from recordings.reader import Recording
 
     with Recording(path) as rec:
         rows, _ = rows_of(rec)
@@ -287,9 +284,7 @@ def run_taxonomy(out_dir: str | Path, seed: int = 0, only=None, progress: bool =
     writes ``out_dir/reach.json`` and returns the runs. A grasp that is not
     marked on its object is, with ``free_air_retry``, demonstrated again in free air (its
     failed recording moved to ``out_dir/failed/``, its outcome kept in ``object_attempt``)."""
-    from tqdm import tqdm
 
-    from sim_backend.hand_pose import HandPose
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

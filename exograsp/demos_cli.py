@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from exograsp.demos import TAXONOMY_OBJECTS, DemoError, PostureRun, run_taxonomy
+from sim_backend.postures import TAXONOMY_OBJECTS
 
 
 def register(subparsers) -> None:
@@ -38,6 +38,7 @@ def register(subparsers) -> None:
 
 
 def _cmd_taxonomy(args) -> int:
+    from exograsp.demos import DemoError, run_taxonomy
     from sim_backend.errors import SimError
     from teleop.errors import TeleopError
 
@@ -64,8 +65,8 @@ def _cmd_taxonomy(args) -> int:
     return 0 if summary["marked"] == summary["postures"] else 1
 
 
-def reach_summary(runs: list[PostureRun], wall_s: float) -> dict:
-    """Counts and the joint errors [deg] over the marked postures (median and max of max |q - q*|)."""
+def reach_summary(runs: list, wall_s: float) -> dict:
+    """Counts over the ``PostureRun``s and the joint errors [deg] over the marked postures (median and max of max |q - q*|)."""
     errs = [float(np.degrees(np.max(np.abs(r.error_rad)))) for r in runs if r.marked]
     return {"postures": len(runs), "marked": sum(r.marked for r in runs), "wall_s": round(wall_s, 1),
             "failed": [r.label for r in runs if not r.marked],

@@ -14,8 +14,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from hardware import svh
+from sim_backend.hand_pose import HandPose, offscreen_gl
 
 #: Cumulative explained variance quoted by the paper (Sec. IV) at l = 2 and 3.
 PAPER_SVH = {2: 0.78, 3: 0.88}
@@ -25,14 +27,10 @@ STEPS_SIGMA = (-2.0, 0.0, 2.0)
 
 def scree_plot(space, path: Path) -> Path:
     """Per-component and cumulative explained variance beside the paper's and the human numbers."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     ratio = np.asarray(space.all_explained_variance_ratio_)
     l = np.arange(1, ratio.size + 1)
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
+    fig = Figure(figsize=(6.4, 4.2), dpi=110)
+    ax = fig.subplots()
     ax.bar(l, 100 * ratio, color="#9bb7d4", label="per component (ours)")
     ax.plot(l, 100 * np.cumsum(ratio), "o-", color="#1f4e79", label="cumulative (ours)")
     for ref, style, name in ((PAPER_SVH, "s", "paper, SVH"), (HUMAN, "^", "humans (Santello 1998)")):
@@ -46,7 +44,6 @@ def scree_plot(space, path: Path) -> Path:
     ax.legend(loc="center right")
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 
@@ -59,16 +56,10 @@ def synergy_postures(space, k: int) -> np.ndarray:
 
 def synergy_picture(space, k: int, path: Path, pose=None) -> Path:
     """The hand at −2σ, mean, +2σ along synergy ``k`` (0-based), side by side, as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from sim_backend.hand_pose import HandPose
-
     pose = pose or HandPose()
     images = [pose.set(q).render() for q in synergy_postures(space, k)]
-    fig, axes = plt.subplots(1, 3, figsize=(9.6, 3.6), dpi=110)
+    fig = Figure(figsize=(9.6, 3.6), dpi=110)
+    axes = fig.subplots(1, 3)
     for ax, img, t in zip(axes, images, STEPS_SIGMA):
         ax.imshow(img)
         ax.set_title("mean" if t == 0 else f"{t:+.0f} σ")
@@ -76,14 +67,11 @@ def synergy_picture(space, k: int, path: Path, pose=None) -> Path:
     fig.suptitle(f"synergy {k + 1} ({100 * space.explained_variance_ratio_[k]:.1f} % of the variance)")
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 
 def write_report(space, out_dir, source: str = "") -> Path:
     """Write ``scree.png``, ``synergy_<k>.png`` and ``README.md`` into ``out_dir``; returns the page."""
-    from sim_backend.hand_pose import HandPose, offscreen_gl
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     scree_plot(space, out / "scree.png")

@@ -18,6 +18,7 @@ import numpy as np
 
 from hardware import svh
 from sim_backend.errors import SimError
+from sim_backend.svh_model import mjcf_path
 
 #: Fingers of the SVH model's tip sites (``Right_Hand_<finger>_tip``).
 TIP_FINGERS = ("thumb", "index", "middle", "ring", "pinky")
@@ -45,8 +46,6 @@ class HandPose:
 
     def __init__(self) -> None:
         import mujoco
-
-        from sim_backend.svh_model import mjcf_path
 
         self._mj = mujoco
         self.model = mujoco.MjModel.from_xml_path(str(mjcf_path()))

@@ -8,3 +8,5 @@ from pathlib import Path
 
 POSTURES_DIR = Path(__file__).parent
 PROGRAMS_DIR = POSTURES_DIR / "programs"
+#: The object of each taxonomy grasp (``exograsp demos taxonomy``).
+TAXONOMY_OBJECTS = POSTURES_DIR / "taxonomy_objects.toml"
