@@ -22,6 +22,7 @@ SPECIAL = {
     "recorder.enabled": False,
     "operator.id": "op2",
     "scenario.program": "taxonomy", "scenario.object.name": "sphere", "scenario.object.mesh_collision": "decompose",
+    "scenario.object.offset_m": [0.01, 0.0, 0.0],
     "hand.rate_hz": 500.0, "hand.publish_hz": 100.0,
     "exo.rate_hz": 500.0, "exo.publish_hz": 250.0,
     "hand.options.physics_dt_s": 0.0005, "exo.options.physics_dt_s": 0.0005,
