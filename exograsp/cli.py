@@ -23,6 +23,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "sim_backend.cli",
     "learning.cli",
     "exograsp.secure",
+    "learning.synergy_cli",
+    "exograsp.demos_cli",
 )
 
 
