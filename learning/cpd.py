@@ -4,17 +4,15 @@ The moving points ``Y`` (M, D) are the centroids of a Gaussian mixture with one 
 variance sigma², plus a uniform outlier component of weight ``w``; the fixed points ``X`` (N, D)
 are its data. EM alternates:
 
-* E-step: posteriors ``P[m, n] = exp(-|x_n - T(y_m)|² / 2σ²) / (Σ_k exp(-|x_n - T(y_k)|² / 2σ²) + c)``,
-  ``c = (2πσ²)^(D/2) · w / (1 - w) · M / N``; only ``P1 = P 1`` (M,), ``Pt1 = Pᵀ 1`` (N,) and
-  ``PX = P X`` (M, D) are kept. ``P`` is built column chunk by column chunk (O(M·chunk) memory,
-  never an (M, N, D) tensor), each column shifted by its smallest distance so that tiny σ² do
-  not underflow.
+* E-step (:mod:`learning.cpd_estep`): posteriors ``P[m, n]``, kept as ``P1 = P 1``, ``Pt1 = Pᵀ 1``
+  and ``PX = P X``; dense while σ is large against the cloud, truncated at a few σ through a
+  KD-tree once it is small (every dropped term below 1e-10 of its column's largest).
 * M-step, rigid: weighted Procrustes, ``T(y) = s R y + t``, ``det R = +1``.
 * M-step, non-rigid: ``T(Y) = Y + G W`` with ``G[i, j] = exp(-|y_i - y_j|² / 2β²)`` and
   ``(G + λσ² d(P1)⁻¹) W = d(P1)⁻¹ PX - Y``, solved in the symmetric positive definite form
-  ``(d(√P1) G d(√P1) + λσ² I) U = d(√P1)⁻¹ (PX - d(P1) Y)``, ``W = d(√P1) U`` (Cholesky), or with
-  the top-k eigenpairs ``G ≈ Q Λ Qᵀ`` (the paper's fast variant) through the Woodbury identity
-  in O(M k²) per iteration.
+  ``(d(√P1) G d(√P1) + λσ² I) U = d(√P1)⁻¹ (PX - d(P1) Y)``, ``W = d(√P1) U``, with G exact
+  (Cholesky), truncated (sparse LU) or low rank (Woodbury); :mod:`learning.cpd_kernel` picks the
+  form from β and M (``kernel="auto"``).
 * σ² from the weighted residual; stop when the negative log-likelihood changes by less than
   ``tolerance`` (relative), when σ² reaches ``sigma2_min`` or after ``max_iterations``.
 
@@ -22,7 +20,8 @@ Both sets are first mapped by the same similarity ``p -> (p - m) / k`` (``normal
 ``m``, ``k`` = mean and RMS radius of ``Y``; ``"joint"``: of both sets together; ``"none"``), so
 ``beta`` is relative to the size of the moving set and the fitted transform is returned in input
 units: rigid ``X ≈ s Y Rᵀ + t``; non-rigid ``T(Y) = Y + G W`` with ``W = k W_normalised`` and the
-same ``G`` (its kernel width in input units is ``beta_eff = k β``).
+same ``G`` (its kernel width in input units is ``beta_eff = k β``). ``T.apply(Z)`` evaluates the
+same field anywhere, and ``T.apply(Y)`` equals the fitted points in every kernel form.
 """
 
 from __future__ import annotations
@@ -31,9 +30,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from threadpoolctl import threadpool_limits
 
+from learning.cpd_estep import Posteriors, e_step, e_step_auto, e_step_truncated, initial_sigma2  # noqa: F401
+from learning.cpd_kernel import (KERNEL_MODES, choose_kernel, gaussian_kernel, squared_distances,  # noqa: F401
+                                 top_eigenpairs, truncated_kernel)
 from learning.errors import LearningError, PointCloudError
 
 NORMALIZE_MODES = ("moving", "joint", "none")
@@ -61,79 +62,6 @@ def as_points(points, name: str = "points", dims: int | None = None, min_points:
     return a
 
 
-def gaussian_kernel(A: np.ndarray, B: np.ndarray, beta: float) -> np.ndarray:
-    """(len A, len B) matrix ``exp(-|a_i - b_j|² / 2β²)``."""
-    d2 = squared_distances(A, B)
-    d2 *= -0.5 / beta**2
-    return np.exp(d2, out=d2)
-
-
-def squared_distances(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """(len A, len B) matrix ``|a_i - b_j|²`` through one matrix product (clipped at 0)."""
-    d2 = A @ B.T
-    d2 *= -2.0
-    d2 += np.einsum("ij,ij->i", A, A)[:, None]
-    d2 += np.einsum("ij,ij->i", B, B)[None, :]
-    return np.maximum(d2, 0.0, out=d2)
-
-
-@dataclass
-class Posteriors:
-    """Sufficient statistics of one E-step: ``P1`` (M,), ``Pt1`` (N,), ``PX`` (M, D), ``Np = Σ P1``,
-    ``log_sum`` = Σ_n log(Σ_m exp(-|x_n - y_m|²/2σ²) + c)."""
-
-    P1: np.ndarray
-    Pt1: np.ndarray
-    PX: np.ndarray
-    Np: float
-    log_sum: float
-
-
-def e_step(X: np.ndarray, TY: np.ndarray, sigma2: float, w: float = 0.0, chunk_elements: int = 1 << 17) -> Posteriors:
-    """CPD posteriors of the data ``X`` (N, D) under the centroids ``TY`` (M, D), column chunk by chunk.
-
-    One product of augmented matrices gives the exponents ``-|x - y|² / 2σ²`` of a chunk; each
-    column is shifted by its maximum before ``exp`` and a second product gives ``PX`` and ``P1``.
-    """
-    M, D = TY.shape
-    N = X.shape[0]
-    log_c = -math.inf if w <= 0 else 0.5 * D * math.log(2 * math.pi * sigma2) + math.log(w / (1 - w)) + math.log(M / N)
-    A = np.empty((M, D + 2))  # [y/σ², -|y|²/2σ², 1]
-    A[:, :D] = TY / sigma2
-    A[:, D] = -0.5 * np.einsum("ij,ij->i", TY, TY) / sigma2
-    A[:, D + 1] = 1.0
-    B = np.empty((N, D + 2))  # [x, 1, -|x|²/2σ²]
-    B[:, :D] = X
-    B[:, D] = 1.0
-    B[:, D + 1] = -0.5 * np.einsum("ij,ij->i", X, X) / sigma2
-    Xa = B[:, : D + 1]  # [x, 1]: K @ Xa gives (PX, P1) together
-    PXa = np.zeros((M, D + 1))
-    Pt1 = np.empty(N)
-    log_sum = 0.0
-    step = max(1, chunk_elements // M)
-    for lo in range(0, N, step):
-        K = A @ B[lo:lo + step].T
-        kmax = K.max(axis=0)
-        K -= kmax
-        np.exp(K, out=K)  # exp(-(d_mn - d_min,n) / 2σ²) up to rounding, max 1 per column
-        s = K.sum(axis=0)
-        log_denom = np.logaddexp(np.log(s), log_c - kmax)
-        log_sum += float(np.sum(log_denom + kmax))
-        inv = np.exp(-log_denom)
-        Pt1[lo:lo + step] = s * inv
-        PXa += K @ (Xa[lo:lo + step] * inv[:, None])
-    P1 = PXa[:, D].copy()
-    return Posteriors(P1, Pt1, PXa[:, :D].copy(), float(P1.sum()), log_sum)
-
-
-def initial_sigma2(X: np.ndarray, Y: np.ndarray) -> float:
-    """``Σ_mn |x_n - y_m|² / (D M N)`` in O((M + N) D)."""
-    (N, D), M = X.shape, Y.shape[0]
-    sx, sy = X.sum(axis=0), Y.sum(axis=0)
-    total = M * np.sum(X * X) + N * np.sum(Y * Y) - 2.0 * sx @ sy
-    return float(total / (D * M * N))
-
-
 @dataclass(frozen=True)
 class RigidTransform:
     """``T(y) = s R y + t``: ``R`` (D, D) rotation, ``t`` (D,), ``s`` scale; fit diagnostics."""
@@ -153,20 +81,33 @@ class RigidTransform:
 @dataclass(frozen=True)
 class NonRigidTransform:
     """``T(Y) = Y + G W`` for the registered moving set ``Y`` (M, D): ``W`` (M, D) in input units,
-    ``G`` (M, M) the kernel used in the fit (low-rank ``Q Λ Qᵀ`` when ``low_rank`` was set),
-    ``beta_eff`` the kernel width in input units; fit diagnostics."""
+    ``G`` (M, M) the kernel of the fit (dense; scipy.sparse for ``kernel="sparse"``; for
+    ``"low_rank"`` dense too, with ``W`` in the span of its top eigenvectors), ``beta_eff`` the kernel width in input units,
+    ``kernel`` the form used and ``cutoff`` the truncation distance in input units (sparse form);
+    fit diagnostics."""
 
     Y: np.ndarray
     W: np.ndarray
-    G: np.ndarray
+    G: object
     beta_eff: float
     sigma2: float
     iterations: int
     converged: bool
+    kernel: str = "exact"
+    cutoff: float | None = None
+
+    def field_kernel(self, Z) -> np.ndarray:
+        """(n, M) kernel between points ``Z`` and ``Y`` as the fit used it (truncated in the sparse form)."""
+        Z = as_points(Z, "Z", self.Y.shape[1])
+        if self.cutoff is not None:
+            return truncated_kernel(Z, self.Y, self.beta_eff, self.cutoff).toarray()
+        return gaussian_kernel(Z, self.Y, self.beta_eff)
 
     def apply(self, Z) -> np.ndarray:
-        """Displace other points (n, D) by the same field: ``z + Σ_m exp(-|z - y_m|²/2β_eff²) W_m``."""
+        """Displace other points (n, D) by the same field: ``z + Σ_m g(z, y_m) W_m``."""
         Z = as_points(Z, "Z", self.Y.shape[1])
+        if self.cutoff is not None:
+            return Z + truncated_kernel(Z, self.Y, self.beta_eff, self.cutoff) @ self.W
         return Z + gaussian_kernel(Z, self.Y, self.beta_eff) @ self.W
 
 
@@ -214,7 +155,7 @@ class _CPDBase:
         N, D = X.shape
         TY, q_prev, converged, it = Y, None, False, 0
         for it in range(1, self.max_iterations + 1):
-            post = e_step(X, TY, sigma2, self.w, self.chunk_elements)
+            post = e_step_auto(X, TY, sigma2, self.w, self.chunk_elements)
             if post.Np <= 1e-300:
                 raise LearningError("CPD: every fixed point was classified as an outlier (Σ P = 0); "
                                     "lower w or bring the sets closer before registering")
@@ -282,79 +223,53 @@ class RigidCPD(_CPDBase):
 class NonRigidCPD(_CPDBase):
     """Non-rigid CPD with a Gaussian motion-coherence prior: ``T(Y) = Y + G W``.
 
-    ``beta`` is the kernel width and ``lam`` (λ) the smoothness weight, both in normalised units;
-    ``low_rank=k`` replaces ``G`` by its top-k eigenpairs (fast variant, for large M).
+    ``beta`` is the kernel width and ``lam`` (λ) the smoothness weight, both in normalised units.
+    ``kernel``: ``"auto"`` (default: truncated and sparse for narrow kernels, low rank with k from
+    the spectrum for wide ones, exact otherwise), ``"exact"``, ``"sparse"`` or ``"low_rank"``;
+    ``low_rank=k`` fixes the number of eigenpairs (the paper's fast variant).
 
-    >>> TY, T = NonRigidCPD(beta=2.0, lam=2.0).register(X, Y)   # TY == Y + T.G @ T.W
+    >>> TY, T = NonRigidCPD(beta=2.0, lam=2.0).register(X, Y)   # TY == Y + T.G @ T.W == T.apply(Y)
     """
 
     def __init__(self, beta: float = 2.0, lam: float = 2.0, w: float = 0.0, tolerance: float = 1e-5,
                  max_iterations: int = 150, low_rank: int | None = None, normalize: str = "moving",
-                 sigma2_min: float = 1e-10, chunk_elements: int = 1 << 17, blas_threads: int | None = 1):
+                 sigma2_min: float = 1e-10, chunk_elements: int = 1 << 17, blas_threads: int | None = 1,
+                 kernel: str = "auto"):
         super().__init__(w, tolerance, max_iterations, normalize, sigma2_min, chunk_elements, blas_threads)
         if beta <= 0 or lam <= 0:
             raise LearningError(f"beta and lam must be positive, got beta={beta}, lam={lam}")
         if low_rank is not None and low_rank < 1:
             raise LearningError(f"low_rank must be a positive number of eigenpairs or None, got {low_rank}")
-        self.beta, self.lam, self.low_rank = float(beta), float(lam), low_rank
+        if kernel not in KERNEL_MODES:
+            raise LearningError(f"kernel must be one of {KERNEL_MODES}, got {kernel!r}")
+        self.beta, self.lam, self.low_rank, self.kernel = float(beta), float(lam), low_rank, kernel
 
     def _register(self, X, Y) -> tuple[np.ndarray, NonRigidTransform]:
         Xn, Yn, m, k = self._prepare(X, Y)
         M, D = Yn.shape
-        G = gaussian_kernel(Yn, Yn, self.beta)
-        self._Q = self._lam_eig = None
-        if self.low_rank is not None and self.low_rank < M:
-            self._lam_eig, self._Q = _top_eigenpairs(G, self.low_rank)
-            G = (self._Q * self._lam_eig) @ self._Q.T
-        self._G, self._W, self._GW = G, np.zeros((M, D)), np.zeros((M, D))
+        self._K = choose_kernel(Yn, self.beta, self.kernel, self.low_rank)
+        self._W, self._GW = np.zeros((M, D)), np.zeros((M, D))
         TYn, sigma2, it, conv = self._run(Xn, Yn, initial_sigma2(Xn, Yn))
-        T = NonRigidTransform(np.asarray(Y, dtype=float), k * self._W, G, k * self.beta, sigma2 * k * k, it, conv)
+        cutoff = getattr(self._K, "cutoff", None)
+        T = NonRigidTransform(np.asarray(Y, dtype=float), k * self._W, self._K.G,
+                              k * self.beta, sigma2 * k * k, it, conv, self._K.mode,
+                              None if cutoff is None else k * cutoff)
+        self.kernel_ = self._K.mode
         return TYn * k + m, T
 
     def _penalty(self) -> float:
         return 0.5 * self.lam * float(np.sum(self._W * self._GW))
 
     def _m_step(self, X, Y, post: Posteriors, sigma2):
-        c = self.lam * sigma2
         sq = np.sqrt(post.P1)
         safe = sq > 0
         rhs = np.zeros_like(post.PX)
         rhs[safe] = (post.PX[safe] - post.P1[safe, None] * Y[safe]) / sq[safe, None]
-        if self._Q is None:
-            S = self._G * np.outer(sq, sq)
-            S.flat[:: S.shape[0] + 1] += c
-            U = scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, lower=True, overwrite_a=True, check_finite=False),
-                                       rhs, check_finite=False)
-            W = sq[:, None] * U
-            GW = self._G @ W
-        else:  # (c I + Z Zᵀ)⁻¹ r = (r - Z (c I + Zᵀ Z)⁻¹ Zᵀ r) / c with Z = d(√P1) Q Λ^½
-            Z = (sq[:, None] * self._Q) * np.sqrt(self._lam_eig)
-            small = Z.T @ Z
-            small.flat[:: small.shape[0] + 1] += c
-            U = (rhs - Z @ scipy.linalg.cho_solve(scipy.linalg.cho_factor(small, check_finite=False), Z.T @ rhs)) / c
-            W = sq[:, None] * U
-            GW = self._Q @ (self._lam_eig[:, None] * (self._Q.T @ W))
+        W = self._K.coefficients(sq[:, None] * self._K.solve(sq, self.lam * sigma2, rhs))
+        GW = self._K.matvec(W)
         self._W, self._GW = W, GW
         TY = Y + GW
         D = X.shape[1]
         sigma2 = (post.Pt1 @ np.sum(X * X, axis=1) - 2 * np.sum(post.PX * TY)
                   + post.P1 @ np.sum(TY * TY, axis=1)) / (post.Np * D)
         return TY, max(float(sigma2), 0.0)
-
-
-def _top_eigenpairs(G: np.ndarray, k: int, power_iterations: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """Largest ``k`` eigenvalues (k,) and eigenvectors (M, k) of the symmetric PSD kernel ``G``.
-
-    Randomised subspace iteration (Halko, Martinsson & Tropp 2011) with a fixed seed: the Gaussian
-    kernel's spectrum decays fast, so a few power iterations on ``k + 10`` vectors are accurate.
-    """
-    M = G.shape[0]
-    if k >= M // 3:
-        vals, vecs = np.linalg.eigh(G)
-        return np.clip(vals[::-1][:k], 0.0, None), vecs[:, ::-1][:, :k]
-    Q = np.linalg.qr(G @ np.random.default_rng(0).standard_normal((M, min(M, k + 10))))[0]
-    for _ in range(power_iterations):
-        Q = np.linalg.qr(G @ Q)[0]
-    vals, V = np.linalg.eigh(Q.T @ G @ Q)
-    order = np.argsort(vals)[::-1][:k]
-    return np.clip(vals[order], 0.0, None), Q @ V[:, order]

@@ -3,9 +3,18 @@
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from threadpoolctl import threadpool_limits
 
-from learning.cpd import NonRigidCPD, RigidCPD, e_step, gaussian_kernel
+from learning.cpd import NonRigidCPD, RigidCPD, e_step, e_step_truncated, gaussian_kernel, top_eigenpairs
+from learning.cpd_kernel import block_cg, choose_kernel
 from learning.errors import LearningError, PointCloudError
+
+
+@pytest.fixture(autouse=True)
+def one_blas_thread():
+    """As register() does: multi-threaded OpenBLAS busy-waits and is many times slower on a loaded machine."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def anisotropic_blob(rng, n=250):
@@ -71,13 +80,91 @@ def test_nonrigid_is_equivariant_to_similarity_of_both_sets(rng):
 def test_low_rank_kernel_matches_exact_when_rank_suffices(rng):
     Y = rng.uniform(-1, 1, (400, 3))
     X = Y + smooth_field(Y) + 0.005 * rng.standard_normal(Y.shape)
-    TY, T = NonRigidCPD(max_iterations=40).register(X, Y)
+    TY, T = NonRigidCPD(max_iterations=40, kernel="exact").register(X, Y)
     TYk, Tk = NonRigidCPD(max_iterations=40, low_rank=120).register(X, Y)  # randomised eigenpairs
     assert np.abs(TYk - TY).max() < 1e-6
     np.testing.assert_allclose(TYk, Y + Tk.G @ Tk.W, atol=1e-10)
-    assert np.linalg.matrix_rank(Tk.G, tol=1e-8) <= 120
+    assert Tk.kernel == "low_rank" and np.linalg.matrix_rank(Tk.W, tol=1e-12) <= 3
     TY30, _ = NonRigidCPD(max_iterations=40, low_rank=30).register(X, Y)  # too few: visibly different
     assert np.abs(TY30 - TY).max() > 10 * np.abs(TYk - TY).max()
+    cpd = NonRigidCPD(max_iterations=40)  # auto: a wide kernel on 400 points -> low rank from the spectrum
+    TYa, Ta = cpd.register(X, Y)
+    assert cpd.kernel_ == "low_rank" and cpd._K.rank < 400 // 4
+    assert np.abs(TYa - TY).max() < 1e-5
+
+
+@pytest.mark.parametrize("kwargs", [dict(beta=2.0, low_rank=30), dict(beta=0.5, low_rank=30), dict(beta=2.0),
+                                    dict(beta=0.5, kernel="low_rank"), dict(beta=0.1, kernel="sparse"),
+                                    dict(beta=0.1), dict(beta=0.5, kernel="exact")])
+def test_apply_equals_the_fitted_points_in_every_kernel_form(rng, kwargs):
+    """The field evaluated on Y is the fitted T(Y), whatever form of G the fit used (the old
+    low-rank fit missed by 0.32 at beta = 2, k = 30 and by 107 at beta = 0.5)."""
+    Y = rng.uniform(-1, 1, (500, 3)) * [0.05, 0.04, 0.06]  # metres, far from unit size
+    X = Y + 0.4 * smooth_field(Y / 0.05) * 0.05 + 0.0005 * rng.standard_normal(Y.shape)
+    TY, T = NonRigidCPD(max_iterations=30, **kwargs).register(X, Y)
+    assert np.abs(T.apply(Y) - TY).max() <= 1e-9
+    assert np.abs(Y + T.G @ T.W - TY).max() <= 1e-9
+    Z = Y[:50] + 1e-3  # off the moving set: the same field as its kernel rows
+    np.testing.assert_allclose(T.apply(Z), Z + T.field_kernel(Z) @ T.W, atol=1e-12)
+    assert np.abs(TY - Y).max() > 1e-4  # it did move
+
+
+@pytest.mark.parametrize("beta, k", [(0.5, 40), (2.0, 20), (0.2, 60)])
+def test_low_rank_eigenpairs_match_dense_eigh(rng, beta, k):
+    """Narrow kernels (slowly decaying spectrum) too: values and subspaces equal numpy's eigh."""
+    Y = rng.uniform(-1, 1, (600, 3))
+    G = gaussian_kernel(Y, Y, beta)
+    lam, Q = top_eigenpairs(G, k)
+    ref_vals, ref_vecs = np.linalg.eigh(G)
+    ref_vals, ref_vecs = ref_vals[::-1][:k], ref_vecs[:, ::-1][:, :k]
+    np.testing.assert_allclose(lam, ref_vals, rtol=1e-9, atol=1e-9 * ref_vals[0])
+    np.testing.assert_allclose(Q.T @ Q, np.eye(k), atol=1e-9)
+    assert np.abs(G @ Q - Q * lam).max() <= 1e-8 * lam[0]
+    gap = np.abs(np.diff(ref_vals))
+    distinct = np.r_[gap[0], np.minimum(gap[:-1], gap[1:])] > 1e-4 * ref_vals[0]  # eigenvalues apart from both sides
+    overlap = np.abs(np.sum(Q[:, :-1] * ref_vecs[:, :-1], axis=0))[distinct]
+    assert distinct.sum() >= k // 3
+    np.testing.assert_allclose(overlap, 1.0, atol=1e-6)
+
+
+def test_sparse_kernel_matches_exact_and_recovers_a_planted_narrow_deformation(rng):
+    """A narrow kernel (beta = 0.08) on a sphere's surface: the truncated sparse fit equals the dense
+    one and recovers a planted local bump."""
+    u = rng.standard_normal((1000, 3))
+    Y = u / np.linalg.norm(u, axis=1, keepdims=True)
+    X_true = Y + 0.15 * np.exp(-np.sum((Y - [0.0, 0.0, 1.0]) ** 2, axis=1) / (2 * 0.4**2))[:, None] * Y
+    X = X_true[rng.permutation(len(Y))]
+    dense = NonRigidCPD(beta=0.08, lam=1.0, kernel="exact", max_iterations=60, normalize="none")
+    sparse = NonRigidCPD(beta=0.08, lam=1.0, max_iterations=60, normalize="none", kernel="sparse")
+    TYd, _ = dense.register(X, Y)
+    TYs, Ts = sparse.register(X, Y)
+    assert Ts.kernel == "sparse" and Ts.G.nnz < 0.15 * 1000**2
+    assert choose_kernel(Y, 0.05).mode == "sparse" and choose_kernel(Y, 0.08).mode == "exact"  # auto: < 5 % kept
+    assert np.abs(TYs - TYd).max() < 1e-6
+    rms = np.sqrt(np.mean(np.sum((TYs - X_true) ** 2, axis=1)))
+    assert rms < 0.7 * np.sqrt(np.mean(np.sum((Y - X_true) ** 2, axis=1)))
+
+
+@pytest.mark.parametrize("sigma2, w", [(1e-3, 0.0), (2e-2, 0.2), (1e-6, 0.1)])
+def test_truncated_e_step_equals_the_dense_one(rng, sigma2, w):
+    X, Y = rng.uniform(-1, 1, (700, 3)), rng.uniform(-1, 1, (600, 3))
+    X[:5] += 3.0  # far from every centroid: its nearest still carries it
+    a, b = e_step(X, Y, sigma2, w), e_step_truncated(X, Y, sigma2, w)
+    np.testing.assert_allclose(b.P1, a.P1, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(b.Pt1, a.Pt1, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(b.PX, a.PX, rtol=1e-7, atol=1e-9)
+    assert b.log_sum == pytest.approx(a.log_sum, rel=1e-9)
+
+
+def test_block_cg_solves_spd_systems(rng):
+    import scipy.sparse
+
+    A = scipy.sparse.random(300, 300, density=0.02, random_state=1)
+    S = (A @ A.T + 0.1 * scipy.sparse.identity(300)).tocsr()
+    B = rng.standard_normal((300, 3))
+    X = block_cg(S, B, 1.0 / S.diagonal(), rtol=1e-12, max_iterations=2000)
+    np.testing.assert_allclose(S @ X, B, atol=1e-9)
+    assert block_cg(S, B, 1.0 / S.diagonal(), rtol=1e-12, max_iterations=2) is None  # not in 2 steps: say so
 
 
 def test_e_step_matches_dense_formula_with_outliers(rng):
