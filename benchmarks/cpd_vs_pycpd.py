@@ -1,109 +1,117 @@
-"""Non-rigid CPD: ours (exact and low-rank kernel) against pycpd, side by side, same parameters.
+"""Non-rigid CPD: ours at its defaults against pycpd, on the same glass-like pairs in metres.
 
-Pairs of 2,000 3-D points, already centred and scaled to unit RMS radius (pycpd does not
-normalise, so ours runs with ``normalize="none"`` and the parameters mean the same to both):
+Each pair: the canonical glass cloud onto a generated training glass, both farthest-point
+thinned to ``--points`` (2,000), in metres, as a user would pass them. Ours:
+``NonRigidCPD(beta=0.05, lam=2, w=0)`` with every other argument at its default (the kernel form
+is chosen automatically: truncated and sparse at this width); pycpd:
+``DeformableRegistration(alpha=2, beta=0.05, w=0, tolerance=1e-6, max_iterations=150)``. Both on
+one BLAS thread (multi-threaded OpenBLAS is several times slower on this shared 2-core machine).
+Error: mean distance from each moved point to its nearest target point [m]. Also: ours with the
+exact kernel (the old default), and ``max |T.apply(Y) - TY|``.
 
-* ``planted``: a uniform cube deformed by a smooth sine field plus 1 % noise, points permuted;
-  error = RMS distance of each moved point to its true target;
-* ``glass``: the canonical glass cloud onto a generated training glass (farthest-point thinned
-  to 2,000 points each); no correspondences, so error = RMS distance to the nearest fixed point.
-
-beta = 2, lambda (pycpd's alpha) = 2, w = 0. Two protocols: the same fixed number of EM
-iterations for both (tolerance 0), and each to its own convergence test at tolerance 1e-6
-(pycpd: change of sigma²; ours: relative change of the negative log-likelihood). BLAS is limited to one
-thread for both (multi-threaded OpenBLAS is several times slower on this shared 2-core machine).
-
-Usage: ``.venv/bin/python benchmarks/cpd_vs_pycpd.py [--iterations 50] [--low-rank 150] [--skip-converged]``
+Usage: ``.venv/bin/python benchmarks/cpd_vs_pycpd.py [--pairs 3] [--points 2000]``
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
-import numpy as np
-from threadpoolctl import threadpool_limits
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import numpy as np  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
 
-def normalised(P: np.ndarray, m: np.ndarray, s: float) -> np.ndarray:
-    return (P - m) / s
-
-
-def planted_pair(rng, n=2000):
-    Y = rng.uniform(-1, 1, (n, 3))
-    field = 0.15 * np.stack([np.sin(2 * Y[:, 1]), np.cos(2 * Y[:, 2]), np.sin(2 * Y[:, 0])], axis=1)
-    target = Y + field
-    X = target + 0.01 * rng.standard_normal(target.shape)
-    perm = rng.permutation(n)
-    m, s = Y.mean(axis=0), float(np.sqrt(np.mean(np.sum((Y - Y.mean(axis=0)) ** 2, axis=1))))
-    return normalised(X[perm], m, s), normalised(Y, m, s), normalised(target, m, s)
+OURS = dict(beta=0.05, lam=2.0, w=0.0)
+PYCPD = dict(alpha=2.0, beta=0.05, w=0.0, tolerance=1e-6, max_iterations=150)
 
 
-def glass_pair(n=2000):
+def glass_pairs(n_pairs: int, n_points: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(X fixed, Y moving) pairs in metres: canonical glass -> training glass i."""
     from learning.categories import canonical_model, glass_training_set
     from learning.shape_space import farthest_point_subsample
 
     _, C = canonical_model("glass")
-    _, clouds = glass_training_set(n=3)
-    Y = C[farthest_point_subsample(C, n)]
-    X = clouds[2][farthest_point_subsample(clouds[2], n)]
-    m, s = Y.mean(axis=0), float(np.sqrt(np.mean(np.sum((Y - Y.mean(axis=0)) ** 2, axis=1))))
-    return normalised(X, m, s), normalised(Y, m, s), None
+    _, clouds = glass_training_set(n=n_pairs)
+    Y = C[farthest_point_subsample(C, n_points)]
+    return [(X[farthest_point_subsample(X, n_points)], Y) for X in clouds]
 
 
-def error(TY, X, target) -> float:
-    from scipy.spatial import cKDTree
-
-    if target is not None:
-        return float(np.sqrt(np.mean(np.sum((TY - target) ** 2, axis=1))))
-    return float(np.sqrt(np.mean(cKDTree(X).query(TY)[0] ** 2)))
+def mean_distance(TY: np.ndarray, X: np.ndarray) -> float:
+    return float(cKDTree(X).query(TY)[0].mean())
 
 
-def run_ours(X, Y, iterations, tolerance, low_rank):
+def run_ours(X, Y, **extra) -> dict:
     from learning.cpd import NonRigidCPD
 
-    cpd = NonRigidCPD(beta=2.0, lam=2.0, w=0.0, tolerance=tolerance, max_iterations=iterations,
-                      low_rank=low_rank, normalize="none", sigma2_min=1e-300)
+    cpd = NonRigidCPD(**OURS, **extra)
     t0 = time.perf_counter()
     TY, T = cpd.register(X, Y)
-    return TY, time.perf_counter() - t0, T.iterations
+    dt = time.perf_counter() - t0
+    return {"time_s": dt, "error_m": mean_distance(TY, X), "iterations": T.iterations, "kernel": T.kernel,
+            "apply_err_m": float(np.abs(T.apply(Y) - TY).max())}
 
 
-def run_pycpd(X, Y, iterations, tolerance):
+def run_pycpd(X, Y) -> dict:
     import pycpd
 
     with threadpool_limits(limits=1, user_api="blas"):
-        reg = pycpd.DeformableRegistration(X=X, Y=Y, alpha=2.0, beta=2.0, w=0.0, tolerance=tolerance,
-                                           max_iterations=iterations)
+        reg = pycpd.DeformableRegistration(X=X, Y=Y, **PYCPD)
         t0 = time.perf_counter()
         TY, _ = reg.register()
-        return TY, time.perf_counter() - t0, reg.iteration
+        dt = time.perf_counter() - t0
+    return {"time_s": dt, "error_m": mean_distance(TY, X), "iterations": reg.iteration}
+
+
+def measure(n_pairs: int, n_points: int, exact: bool, echo=print) -> dict:
+    res = {"ours": [], "pycpd": [], "exact": []}
+    for i, (X, Y) in enumerate(glass_pairs(n_pairs, n_points)):
+        p, o = run_pycpd(X, Y), run_ours(X, Y)
+        res["pycpd"].append(p)
+        res["ours"].append(o)
+        line = (f"pair {i}: pycpd {p['time_s']:.2f} s, {p['iterations']} it, {p['error_m'] * 1e3:.3f} mm | ours "
+                f"({o['kernel']}) {o['time_s']:.2f} s, {o['iterations']} it, {o['error_m'] * 1e3:.3f} mm, "
+                f"{p['time_s'] / o['time_s']:.1f}x")
+        if exact:
+            e = run_ours(X, Y, kernel="exact")
+            res["exact"].append(e)
+            line += f" | ours exact kernel {e['time_s']:.2f} s, {e['error_m'] * 1e3:.3f} mm"
+        echo(line, flush=True)
+    return res
+
+
+def bench(quick: bool):
+    from exograsp.bench import Row
+
+    res = measure(1 if quick else 3, 500 if quick else 2000, exact=not quick, echo=lambda *a, **k: None)
+    mean = {k: {f: float(np.mean([r[f] for r in v])) for f in ("time_s", "error_m")} for k, v in res.items() if v}
+    n = "500" if quick else "2,000"
+    rows = [Row(f"NonRigidCPD(beta=0.05, lam=2) defaults, {n}-point glass pairs: time", mean["ours"]["time_s"], "s",
+                "pycpd, same pairs", mean["pycpd"]["time_s"]),
+            Row("  its mean distance to the target", mean["ours"]["error_m"] * 1e3, "mm", "pycpd",
+                mean["pycpd"]["error_m"] * 1e3),
+            Row("  max abs(T.apply(Y) - TY)", max(r["apply_err_m"] for r in res["ours"]), "m", "requirement", 1e-9)]
+    if res["exact"]:
+        rows.append(Row("  ours, exact kernel (the old default): time", mean["exact"]["time_s"], "s", "pycpd",
+                        mean["pycpd"]["time_s"]))
+    return rows
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--iterations", type=int, default=50, help="EM iterations of the fixed protocol (50)")
-    parser.add_argument("--low-rank", type=int, default=150, help="eigenpairs of the low-rank variant (150)")
-    parser.add_argument("--skip-converged", action="store_true", help="only the fixed-iteration protocol")
+    parser.add_argument("--pairs", type=int, default=3, help="glass pairs (3)")
+    parser.add_argument("--points", type=int, default=2000, help="points per cloud (2000)")
+    parser.add_argument("--no-exact", action="store_true", help="skip ours with the exact kernel")
     args = parser.parse_args()
-    rng = np.random.default_rng(0)
-    pairs = {"planted": planted_pair(rng), "glass": glass_pair()}
-    protocols = [("fixed", args.iterations, 0.0)]
-    if not args.skip_converged:
-        protocols.append(("converged", 150, 1e-6))
-    print(f"{'pair':8s} {'protocol':10s} {'method':16s} {'iters':>5s} {'time s':>8s} {'error':>11s} {'speed-up':>8s}")
-    for pname, (X, Y, target) in pairs.items():
-        for proto, iters, tol in protocols:
-            TYp, tp, ip = run_pycpd(X, Y, iters, tol)
-            ep = error(TYp, X, target)
-            print(f"{pname:8s} {proto:10s} {'pycpd':16s} {ip:5d} {tp:8.2f} {ep:11.4e} {1.0:8.1f}", flush=True)
-            for label, lr in (("ours exact", None), (f"ours low-rank {args.low_rank}", args.low_rank)):
-                TY, t, it = run_ours(X, Y, iters, tol, lr)
-                e = error(TY, X, target)
-                print(f"{pname:8s} {proto:10s} {label:16s} {it:5d} {t:8.2f} {e:11.4e} {tp / t:8.1f}"
-                      f"   (error vs pycpd {e / ep - 1:+.2e}, max |TY - TY_pycpd| {np.abs(TY - TYp).max():.1e})",
-                      flush=True)
-    print("error: normalised units (unit RMS radius); speed-up = pycpd time / ours")
+    res = measure(args.pairs, args.points, exact=not args.no_exact)
+    tp = np.mean([r["time_s"] for r in res["pycpd"]])
+    to = np.mean([r["time_s"] for r in res["ours"]])
+    print(f"mean: pycpd {tp:.2f} s, {np.mean([r['error_m'] for r in res['pycpd']]) * 1e3:.3f} mm | ours {to:.2f} s, "
+          f"{np.mean([r['error_m'] for r in res['ours']]) * 1e3:.3f} mm | speed-up {tp / to:.1f}x; "
+          f"max |apply(Y) - TY| {max(r['apply_err_m'] for r in res['ours']):.1e} m")
 
 
 if __name__ == "__main__":

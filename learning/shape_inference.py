@@ -50,6 +50,8 @@ class InferenceConfig:
     standard deviations (3.0). sigma2_min_m2: floor of σ² [m²] ((1.5 mm)²; about the sensor
     noise). model_points / observed_points: farthest-point thinning of the dense model (the
     deformation field applied to the full canonical cloud) and of the view for the fit (700 / 300).
+    start: the coarse xy placement, "centroid" (the view's) or "arc" (the centre of the circle through
+    the view's xy points: a half view of a round object; :func:`initial_translation`).
     """
 
     rotation: str = "yaw"
@@ -62,6 +64,7 @@ class InferenceConfig:
     sigma2_min_m2: float = 1.5e-3**2
     model_points: int = 700
     observed_points: int = 300
+    start: str = "centroid"
 
     @classmethod
     def from_toml(cls, path) -> "InferenceConfig":
@@ -71,6 +74,8 @@ class InferenceConfig:
     def __post_init__(self):
         if self.rotation not in ROTATIONS:
             raise LearningError(f"rotation must be one of {ROTATIONS}, got {self.rotation!r}")
+        if self.start not in ("centroid", "arc"):
+            raise LearningError(f"start must be 'centroid' or 'arc', got {self.start!r}")
 
 
 @dataclass(frozen=True)
@@ -148,13 +153,30 @@ class _Energy:
         return E, np.concatenate([g_x, g_r, g_y.sum(axis=0)])
 
 
-def initial_translation(model_m: np.ndarray, observed_m: np.ndarray, table_z_m: float | None = None) -> np.ndarray:
-    """Coarse t (3,): model xy centroid onto the view's, model bottom onto the table (or lowest point)."""
+def initial_translation(model_m: np.ndarray, observed_m: np.ndarray, table_z_m: float | None = None,
+                        start: str = "centroid") -> np.ndarray:
+    """Coarse t (3,): model bottom onto the table (or the lowest point); the model's xy centroid onto
+    the view's (``start="centroid"``) or onto the centre of the circle fitted to the view's xy points
+    (``"arc"``: a view sees the near side of the object, whose centre lies behind the points; the
+    centroid is kept when the circle is more than twice the model's xy radius away from it)."""
     t = np.empty(3)
-    t[:2] = observed_m[:, :2].mean(axis=0) - model_m[:, :2].mean(axis=0)
+    centre = observed_m[:, :2].mean(axis=0)
+    if start == "arc":
+        arc = circle_centre_xy(observed_m[:, :2])
+        r_model = float(np.sqrt(np.mean(np.sum((model_m[:, :2] - model_m[:, :2].mean(axis=0)) ** 2, axis=1))))
+        if arc is not None and np.linalg.norm(arc - centre) < 2.0 * r_model:
+            centre = arc
+    t[:2] = centre - model_m[:, :2].mean(axis=0)
     bottom = observed_m[:, 2].min() if table_z_m is None else table_z_m
     t[2] = bottom - model_m[:, 2].min()
     return t
+
+
+def circle_centre_xy(xy: np.ndarray) -> np.ndarray | None:
+    """Centre (2,) of the least-squares circle through points (n, 2) (Kåsa's algebraic fit), or None."""
+    A = np.c_[2.0 * xy, np.ones(len(xy))]
+    sol, *_ = np.linalg.lstsq(A, np.sum(xy * xy, axis=1), rcond=None)
+    return sol[:2] if np.all(np.isfinite(sol)) else None
 
 
 def infer_shape(space: ShapeSpace, observed_m, config: InferenceConfig | None = None,
@@ -176,7 +198,7 @@ def _infer(space: ShapeSpace, observed_m, cfg: InferenceConfig, table_z_m: float
     ev = np.maximum(space.explained_variance_, 1e-300)
     energy = _Energy(Z0_all[sub], B_all[:, sub], cfg.rotation, cfg.latent_prior / ev)
     K, nr = energy.K, energy.nr
-    p = np.concatenate([np.zeros(K + nr), initial_translation(Z0_all, O_full, table_z_m)])
+    p = np.concatenate([np.zeros(K + nr), initial_translation(Z0_all, O_full, table_z_m, cfg.start)])
     bound = cfg.latent_bound_std * np.sqrt(ev)
     bounds = [(-b, b) for b in bound] + [(None, None)] * (nr + 2)
     bounds.append((None, None) if table_z_m is None else (p[-1], p[-1]))  # standing on the table: t_z fixed

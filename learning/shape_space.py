@@ -28,12 +28,14 @@ instances. A fitted space saves to and loads from one ``.npz`` file with JSON me
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from learning.cpd import NonRigidCPD, as_points, gaussian_kernel
+from learning.canonical import mean_shape
+from learning.cpd import NonRigidCPD, as_points, gaussian_kernel, truncated_kernel
 from learning.errors import NotFittedError, ShapeSpaceError
 from learning.pca_em import PCAEM
 from learning.point_clouds import config_from_toml
@@ -53,6 +55,10 @@ class ShapeSpaceConfig:
     each training cloud is thinned likewise (1500). standardize: unit variance per feature as
     the paper writes (False by default: on the generated glasses it spreads the variance over
     noisy, nearly static features, and single-view inference got worse; see docs/shape_space.md). random_state: PCA-EM start and point thinning (0).
+    canonical: "given" (the canonical cloud as passed) or "mean" (a first CPD pass from it, then the
+    dense, denoised mean shape of all training clouds as the canonical model; for sparse noisy scans,
+    see :mod:`learning.canonical`). fit_warn_ratio: warn when a training cloud's CPD fit RMS exceeds
+    this many times its point spacing (2.0).
     """
 
     latent_dim: int = 2
@@ -66,11 +72,24 @@ class ShapeSpaceConfig:
     training_points: int = 1500
     standardize: bool = False
     random_state: int = 0
+    canonical: str = "given"
+    fit_warn_ratio: float = 2.0
 
     @classmethod
     def from_toml(cls, path) -> "ShapeSpaceConfig":
         """The config from a TOML file of its fields (unknown keys are an error)."""
         return config_from_toml(cls, path, ShapeSpaceError)
+
+
+class ShapeSpaceWarning(UserWarning):
+    """The fitted space represents some training instances poorly."""
+
+
+def point_spacing(points: np.ndarray) -> float:
+    """RMS distance from each point to its nearest other point of the same cloud [m]."""
+    from scipy.spatial import cKDTree
+
+    return float(np.sqrt(np.mean(cKDTree(points).query(points, k=2)[0][:, 1] ** 2)))
 
 
 def farthest_point_subsample(points: np.ndarray, n: int, random_state=0) -> np.ndarray:
@@ -112,6 +131,8 @@ class ShapeSpace:
         self.config = config or ShapeSpaceConfig()
         if self.config.features not in FEATURES:
             raise ShapeSpaceError(f"features must be one of {FEATURES}, got {self.config.features!r}")
+        if self.config.canonical not in ("given", "mean"):
+            raise ShapeSpaceError(f"canonical must be 'given' or 'mean', got {self.config.canonical!r}")
 
     # ------------------------------------------------------------------ fitting
     def fit(self, canonical, clouds, names=None, metadata: dict | None = None, progress: bool = False) -> "ShapeSpace":
@@ -124,21 +145,21 @@ class ShapeSpace:
         if len(clouds) < cfg.latent_dim + 1:
             raise ShapeSpaceError(f"{len(clouds)} training clouds cannot span a {cfg.latent_dim}-dimensional latent "
                                   f"space; give at least {cfg.latent_dim + 1} clouds or lower latent_dim")
+        thinned = [X[farthest_point_subsample(X, cfg.training_points, cfg.random_state)] for X in clouds]
         C = canonical[farthest_point_subsample(canonical, cfg.canonical_points, cfg.random_state)]
         cpd = NonRigidCPD(beta=cfg.beta, lam=cfg.lam, w=cfg.w, tolerance=cfg.tolerance,
                           max_iterations=cfg.max_iterations, normalize="moving")
+        if cfg.canonical == "mean":  # a first pass from the given canonical, then its dense mean shape
+            first = [cpd.register(X, C)[0] for X in self._progress(thinned, progress, "CPD pass 1 (mean shape)")]
+            canonical = mean_shape(C, first, clouds)
+            C = canonical[farthest_point_subsample(canonical, cfg.canonical_points, cfg.random_state)]
         Ws, rms, G, beta_eff = [], [], None, None
-        items = clouds
-        if progress:
-            from tqdm import tqdm
-
-            items = tqdm(clouds, desc="CPD canonical -> training", unit="cloud")
-        for X in items:
-            X = X[farthest_point_subsample(X, cfg.training_points, cfg.random_state)]
+        for X in self._progress(thinned, progress, "CPD canonical -> training"):
             TY, T = cpd.register(X, C)
             Ws.append(T.W)
-            G, beta_eff = T.G, T.beta_eff
+            G, beta_eff, self.kernel_cutoff_m_ = T.G, T.beta_eff, T.cutoff
             rms.append(float(np.sqrt(np.mean(cKDTree(X).query(TY)[0] ** 2))))
+        G = G.toarray() if hasattr(G, "toarray") else G
         W = np.stack(Ws)  # (n, M, 3)
         self.canonical_, self.G_, self.beta_eff_m_, self.W_ = C, G, float(beta_eff), W
         self.canonical_dense_ = canonical
@@ -154,9 +175,31 @@ class ShapeSpace:
         self.w_mean_ = W.mean(axis=0)
         self.w_basis_ = np.einsum("ik,imd->kmd", a, W - self.w_mean_)
         self.fit_rms_m_ = np.asarray(rms)
+        self.fit_spacing_m_ = np.array([point_spacing(X) for X in thinned])
+        self._check_fit_quality(names)
         self.metadata_ = {"names": list(names) if names is not None else [f"cloud_{i}" for i in range(len(clouds))],
                           **(metadata or {})}
         return self
+
+    @staticmethod
+    def _progress(items, progress: bool, desc: str):
+        if not progress:
+            return items
+        from tqdm import tqdm
+
+        return tqdm(items, desc=desc, unit="cloud")
+
+    def _check_fit_quality(self, names) -> None:
+        """Warn when the deformed canonical model misses a training cloud by more than
+        ``fit_warn_ratio`` times that cloud's own point spacing (the space cannot represent it)."""
+        bad = np.flatnonzero(self.fit_rms_m_ > self.config.fit_warn_ratio * self.fit_spacing_m_)
+        if len(bad):
+            names = names if names is not None else [f"cloud_{i}" for i in range(len(self.fit_rms_m_))]
+            worst = ", ".join(f"{names[i]} {self.fit_rms_m_[i] * 1e3:.1f} mm (spacing {self.fit_spacing_m_[i] * 1e3:.1f} mm)"
+                              for i in bad[:5])
+            warnings.warn(f"the shape space fits {len(bad)} of {len(self.fit_rms_m_)} training clouds poorly (CPD fit "
+                          f"RMS > {self.config.fit_warn_ratio:g} x point spacing): {worst}; try canonical='mean', a "
+                          "smaller beta or lam (cross_validate_cpd)", ShapeSpaceWarning, stacklevel=3)
 
     # ------------------------------------------------------------------ the maps
     @property
@@ -194,7 +237,10 @@ class ShapeSpace:
     def _dense_kernel(self) -> np.ndarray:
         """(M0, M) kernel between the dense and the thinned canonical points (cached)."""
         if getattr(self, "_G_dense", None) is None:
-            self._G_dense = gaussian_kernel(self.canonical_dense_, self.canonical_, self.beta_eff_m_)
+            cutoff = getattr(self, "kernel_cutoff_m_", None)  # the fit's truncation, if its kernel was sparse
+            self._G_dense = (gaussian_kernel(self.canonical_dense_, self.canonical_, self.beta_eff_m_) if cutoff is None
+                             else truncated_kernel(self.canonical_dense_, self.canonical_, self.beta_eff_m_,
+                                                   cutoff).toarray())
         return self._G_dense
 
     def encode(self, W) -> np.ndarray:
@@ -222,7 +268,8 @@ class ShapeSpace:
         """Write every fitted array and the metadata (JSON) to one ``.npz`` file; returns its path."""
         self._require_fitted()
         path = Path(path)
-        meta = {"format": FORMAT, "config": asdict(self.config), "beta_eff_m": self.beta_eff_m_, **self.metadata_}
+        meta = {"format": FORMAT, "config": asdict(self.config), "beta_eff_m": self.beta_eff_m_,
+                "kernel_cutoff_m": getattr(self, "kernel_cutoff_m_", None), **self.metadata_}
         arrays = {name: getattr(self, f"{name}_") for name in _OWN_ARRAYS}
         arrays.update({name: getattr(self.pca_, attr) for name, attr in _PCA_ARRAYS.items()})
         with open(path, "wb") as f:
@@ -259,6 +306,7 @@ class ShapeSpace:
             setattr(pca, attr, arrays[name])
         pca.n_features_in_ = 3 * M
         space.pca_, space.beta_eff_m_ = pca, float(meta.pop("beta_eff_m"))
+        space.kernel_cutoff_m_ = meta.pop("kernel_cutoff_m", None)
         for name in _OWN_ARRAYS:
             setattr(space, f"{name}_", arrays[name])
         meta.pop("format")
