@@ -3,13 +3,42 @@
     .venv/bin/python benchmarks/bench_sim_exo.py
 """
 
+import sys
 import time
+from pathlib import Path
 
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hardware import ExoCommand, SimClock
-from hardware.uhex_kinematics import HUMAN_LOWER_RAD, HUMAN_UPPER_RAD, UHexKinematics
-from sim_backend.sim_exo import SimExo
+import numpy as np  # noqa: E402
+
+from hardware import ExoCommand, SimClock  # noqa: E402
+from hardware.uhex_kinematics import HUMAN_LOWER_RAD, HUMAN_UPPER_RAD, UHexKinematics  # noqa: E402
+from sim_backend.sim_exo import SimExo  # noqa: E402
+
+
+def lockstep_rtf(sim_s: float) -> float:
+    """Real-time factor of SimExo in lockstep: 1 kHz physics, 100 Hz read/write, a moving operator."""
+    clock = SimClock()
+    exo = SimExo(clock=clock, program="power_sphere")
+    exo.connect()
+    exo.home()
+    period = 0.01
+    t0 = time.perf_counter()
+    for _ in range(int(sim_s / period)):
+        s = exo.read()
+        exo.write(ExoCommand(-2.0 * np.maximum(s.motor_position_rad - 0.5, 0.0)))
+        exo.advance(period)
+        clock.advance_s(period)
+        exo.pop_events()
+    return sim_s / (time.perf_counter() - t0)
+
+
+def bench(quick: bool):
+    """Rows for ``exograsp bench``: SimExo lockstep real-time factor against real time."""
+    from exograsp.bench import Row
+
+    return [Row("SimExo lockstep real-time factor (1 kHz physics, 100 Hz cycle)", lockstep_rtf(1.0 if quick else 10.0),
+                "x", "real time", 1.0)]
 
 
 def main() -> None:

@@ -90,6 +90,31 @@ def codec_cost() -> None:
           f"decode+unpack {dec_s * 1e6:.0f} us")
 
 
+def measure(seconds: float, rate_hz: float) -> tuple[dict, dict]:
+    """(publisher stats, {stream: one-way latencies [us] (n,)}) of one run, subscriber in its own process."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    sub = subprocess.Popen([sys.executable, __file__, "--role", "sub", "--endpoint", endpoint],
+                           stdout=subprocess.PIPE, text=True)
+    assert sub.stdout.readline().strip() == "ready"
+    pub = publish(endpoint, seconds, rate_hz)
+    out, _ = sub.communicate(timeout=60)
+    lat = json.loads(out.strip().splitlines()[-1])
+    return pub, {k: np.asarray(v, dtype=float) * 1e-3 for k, v in lat.items()}
+
+
+def bench(quick: bool):
+    """Rows for ``exograsp bench``: raw Zenoh loopback latency between two processes at 1 kHz."""
+    from exograsp.bench import Row
+
+    pub, lat = measure(1.0 if quick else 5.0, 1000.0)
+    x = lat[topics.HAND_COMMANDS]
+    return [Row("Zenoh loopback one-way latency p50 (process to process, 1 kHz)", float(np.percentile(x, 50)) / 1e3, "ms"),
+            Row("Zenoh loopback one-way latency p99", float(np.percentile(x, 99)) / 1e3, "ms"),
+            Row("Zenoh loopback messages received", float(x.size), "", "published", float(pub["sent"][topics.HAND_COMMANDS]))]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=5.0)
@@ -101,20 +126,12 @@ def main(argv=None) -> int:
         subscriber(args.endpoint)
         return 0
     codec_cost()
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-    sub = subprocess.Popen([sys.executable, __file__, "--role", "sub", "--endpoint", endpoint],
-                           stdout=subprocess.PIPE, text=True)
-    assert sub.stdout.readline().strip() == "ready"
-    pub = publish(endpoint, args.seconds, args.rate_hz)
-    out, _ = sub.communicate(timeout=60)
-    lat = json.loads(out.strip().splitlines()[-1])
+    pub, lat = measure(args.seconds, args.rate_hz)
     r = pub["rate"]
     print(f"publisher: {args.rate_hz:.0f} Hz for {args.seconds:.1f} s, mean period {r['mean_period_s'] * 1e3:.3f} ms, "
           f"p99 jitter {r['p99_jitter_s'] * 1e6:.0f} us, overruns {r['overruns']}")
     for key in STREAMS:
-        x = np.asarray(lat[key], dtype=float) * 1e-3  # us
+        x = lat[key]  # us
         spec = topics.TOPICS[key]
         qos = f"{'reliable' if spec.reliable else 'best-effort'}, {spec.priority}, express={spec.express}"
         print(f"{key:32s} ({qos}): received {x.size}/{pub['sent'][key]}, one-way latency "

@@ -41,7 +41,8 @@ class _Capture:
         return _P()
 
 
-def burst(tmp: Path, seconds: float) -> None:
+def burst(tmp: Path, seconds: float, cases=None) -> dict:
+    """Prints and returns {(compression, validate): (callback msg/s, end-to-end msg/s)} and the traffic's msg/s."""
     cap = _Capture()
     run_traffic(SessionTraffic(cap, SimClock()), seconds)
     items = cap.items
@@ -49,8 +50,9 @@ def burst(tmp: Path, seconds: float) -> None:
     print(f"burst: {len(items)} messages ({mbytes:.1f} MB) = {seconds:.0f} s of session traffic")
     print(f"  {'compression':<12}{'validate':<10}{'callback msg/s':>16}{'end-to-end msg/s':>18}{'MB/s':>8}"
           f"{'ratio':>7}{'dropped':>9}")
-    for compression in ("zstd", "lz4", "none"):
-        for validate in (True, False):
+    out = {"traffic_msg_s": len(items) / seconds}
+    for compression, validate in cases or [(c, v) for c in ("zstd", "lz4", "none") for v in (True, False)]:
+        if True:
             path = tmp / f"burst_{compression}_{validate}.mcap"
             clock = SimClock()
             with LocalBus() as bus:
@@ -65,6 +67,20 @@ def burst(tmp: Path, seconds: float) -> None:
             dropped = sum(c.dropped for c in stats.values())
             print(f"  {compression:<12}{str(validate):<10}{len(items) / t_cb:16.0f}{len(items) / t_all:18.0f}"
                   f"{mbytes / t_all:8.1f}{mbytes * 1e6 / path.stat().st_size:7.1f}{dropped:9d}")
+            out[(compression, validate)] = (len(items) / t_cb, len(items) / t_all)
+    return out
+
+
+def bench(quick: bool):
+    """Rows for ``exograsp bench``: the recorder's end-to-end rate against the session's traffic rate."""
+    from exograsp.bench import Row
+
+    with tempfile.TemporaryDirectory() as tmp:
+        r = burst(Path(tmp), 1.0 if quick else 10.0, cases=[("zstd", True)])
+    return [Row("recorder end-to-end rate (burst, zstd, validated)", r[("zstd", True)][1], "msg/s",
+                "session traffic rate", r["traffic_msg_s"]),
+            Row("recorder callback rate (burst)", r[("zstd", True)][0], "msg/s", "session traffic rate",
+                r["traffic_msg_s"])]
 
 
 def realtime(tmp: Path, seconds: float) -> None:

@@ -14,6 +14,19 @@ import argparse
 from sim_backend.cli import smoke_grasp
 
 
+def bench(quick: bool):
+    """Rows for ``exograsp bench``: lockstep RTF of the grasp (best of the repeats) against the 5x target."""
+    from exograsp.bench import Row
+
+    rows = []
+    cases = [("sphere", 0.01)] if quick else [(o, p) for o in ("sphere", "glass") for p in (0.01, 0.001)]
+    for obj, period_s in cases:
+        runs = [smoke_grasp(obj, 1.0 if quick else 10.0, period_s=period_s) for _ in range(1 if quick else 3)]
+        rows.append(Row(f"SimHand lockstep RTF, {obj}, {period_s * 1e3:.0f} ms cycle", max(r.real_time_factor for r in runs),
+                        "x", "target", 5.0))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per run (default 10)")

@@ -40,25 +40,28 @@ class Posteriors:
     log_sum: float
 
 
-def outlier_log_c(sigma2: float, w: float, M: int, N: int, D: int) -> float:
-    """log c of the uniform outlier term (-inf without outliers)."""
+def outlier_log_c(sigma2: float, w: float, M: int, N: int, D: int, volume: float | None = None) -> float:
+    """log c of the uniform outlier term (-inf without outliers). CPD's ``c`` takes the uniform
+    density as 1/N, right for sets normalised to unit size; ``volume`` [units^D] uses 1/volume instead
+    (``c = (2πσ²)^(D/2) w/(1-w) M / volume``), right in any unit."""
     if w <= 0:
         return -math.inf
-    return 0.5 * D * math.log(2 * math.pi * sigma2) + math.log(w / (1 - w)) + math.log(M / N)
+    return (0.5 * D * math.log(2 * math.pi * sigma2) + math.log(w / (1 - w))
+            + math.log(M / (N if volume is None else volume)))
 
 
 def e_step(X: np.ndarray, TY: np.ndarray, sigma2: float, w: float = 0.0, chunk_elements: int = 1 << 17,
-           dtype=np.float64) -> Posteriors:
+           dtype=np.float64, volume: float | None = None) -> Posteriors:
     """CPD posteriors of the data ``X`` (N, D) under the centroids ``TY`` (M, D), column chunk by chunk.
 
     One product of augmented matrices gives the exponents ``-|x - y|² / 2σ²`` of a chunk; each
     column is shifted by its maximum before ``exp`` and a second product gives ``PX`` and ``P1``.
     ``dtype=np.float32`` halves the cost of the products and ``exp``; the exponents then carry an
-    absolute error of about 1e-7 max|x|²/σ² (sums stay float64).
+    absolute error of about 1e-7 max|x|²/σ² (sums stay float64). ``volume``: see :func:`outlier_log_c`.
     """
     M, D = TY.shape
     N = X.shape[0]
-    log_c = outlier_log_c(sigma2, w, M, N, D)
+    log_c = outlier_log_c(sigma2, w, M, N, D, volume)
     A = np.empty((M, D + 2))  # [y/σ², -|y|²/2σ², 1]
     A[:, :D] = TY / sigma2
     A[:, D] = -0.5 * np.einsum("ij,ij->i", TY, TY) / sigma2

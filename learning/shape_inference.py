@@ -27,7 +27,7 @@ the segmentation found) or on the lowest observed point (then t_z is optimised t
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.optimize
@@ -51,7 +51,16 @@ class InferenceConfig:
     noise). model_points / observed_points: farthest-point thinning of the dense model (the
     deformation field applied to the full canonical cloud) and of the view for the fit (700 / 300).
     start: the coarse xy placement, "centroid" (the view's) or "arc" (the centre of the circle through
-    the view's xy points: a half view of a round object; :func:`initial_translation`).
+    the view's xy points: a half view of a round object; :func:`initial_translation`) or "multi"
+    (the centroid and four shifts by half the model's xy radius, each fitted; the one whose model
+    lies closest to the view is kept).
+    sigma2_start: the first σ², "all_pairs" (CPD's mean squared distance over all pairs) or "nearest"
+    (4 × the mean squared distance from each observed point to its nearest model point, at most the
+    former): from a wide start the EM first matches the centroids, which pulls a full model into a
+    half view; a start that is already close needs only a local σ.
+    outlier_volume: the uniform outlier density, "cpd" (1/N, CPD's choice for unit-size sets: in
+    metres it makes the outlier term about 1e5 times too small, so ``w`` does nothing) or "model"
+    (1 / the bounding-box volume of the model).
     """
 
     rotation: str = "yaw"
@@ -65,6 +74,8 @@ class InferenceConfig:
     model_points: int = 700
     observed_points: int = 300
     start: str = "centroid"
+    sigma2_start: str = "all_pairs"
+    outlier_volume: str = "cpd"
 
     @classmethod
     def from_toml(cls, path) -> "InferenceConfig":
@@ -74,8 +85,8 @@ class InferenceConfig:
     def __post_init__(self):
         if self.rotation not in ROTATIONS:
             raise LearningError(f"rotation must be one of {ROTATIONS}, got {self.rotation!r}")
-        if self.start not in ("centroid", "arc"):
-            raise LearningError(f"start must be 'centroid' or 'arc', got {self.start!r}")
+        if self.start not in ("centroid", "arc", "multi"):
+            raise LearningError(f"start must be 'centroid', 'arc' or 'multi', got {self.start!r}")
 
 
 @dataclass(frozen=True)
@@ -198,16 +209,40 @@ def _infer(space: ShapeSpace, observed_m, cfg: InferenceConfig, table_z_m: float
     ev = np.maximum(space.explained_variance_, 1e-300)
     energy = _Energy(Z0_all[sub], B_all[:, sub], cfg.rotation, cfg.latent_prior / ev)
     K, nr = energy.K, energy.nr
-    p = np.concatenate([np.zeros(K + nr), initial_translation(Z0_all, O_full, table_z_m, cfg.start)])
     bound = cfg.latent_bound_std * np.sqrt(ev)
-    bounds = [(-b, b) for b in bound] + [(None, None)] * (nr + 2)
-    bounds.append((None, None) if table_z_m is None else (p[-1], p[-1]))  # standing on the table: t_z fixed
+    starts = [initial_translation(Z0_all, O_full, table_z_m, "arc" if cfg.start == "arc" else "centroid")]
+    if cfg.start == "multi":  # the centroid and four shifts by half the model's xy radius
+        r_xy = float(np.sqrt(np.mean(np.sum((Z0_all[:, :2] - Z0_all[:, :2].mean(axis=0)) ** 2, axis=1))))
+        starts += [starts[0] + 0.5 * r_xy * np.array([c, s, 0.0]) for c, s in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+    best = None
+    for t0 in starts:
+        p = np.concatenate([np.zeros(K + nr), t0])
+        bounds = [(-b, b) for b in bound] + [(None, None)] * (nr + 2)
+        bounds.append((None, None) if table_z_m is None else (p[-1], p[-1]))  # standing on the table: t_z fixed
+        run = _em(energy, O, p, bounds, cfg)
+        if best is None or run[-1] < best[-1]:
+            best = run
+    p, it, sigma2, E, converged, _ = best
+    x, r, t = energy.split(p)
+    R, _ = rotation_and_derivatives(cfg.rotation, r)
+    local = Z0_all + np.tensordot(x, B_all, axes=1)  # = space.dense_shape(x), from the basis already built
+    return InferenceResult(x.copy(), R, t.copy(), r.copy(), local @ R.T + t, local, it, sigma2, E,
+                           time.perf_counter() - t_start, converged)
+
+
+def _em(energy: _Energy, O: np.ndarray, p: np.ndarray, bounds: list, cfg: InferenceConfig):
+    """EM from parameters p: (p, iterations, σ², E, converged, mean distance view -> model)."""
+    from scipy.spatial import cKDTree
+
     sum_O2 = np.sum(O * O, axis=1)
     _, y, _, _ = energy.points(p)
+    volume = float(np.prod(np.ptp(y, axis=0) + 1e-3)) if cfg.outlier_volume == "model" else None
     sigma2 = initial_sigma2(O, y)
+    if cfg.sigma2_start == "nearest":  # a partial view: a wide start drags the model's centroid onto the view's
+        sigma2 = min(sigma2, 4.0 * float(np.mean(cKDTree(y).query(O)[0] ** 2)) + cfg.sigma2_min_m2)
     E, converged, it = np.nan, False, 0
     for it in range(1, cfg.max_iterations + 1):
-        post = e_step(O, y, sigma2, cfg.w)
+        post = e_step(O, y, sigma2, cfg.w, volume=volume)
         if post.Np <= 1e-12:
             raise LearningError("shape inference: every observed point is an outlier; is the view of this category "
                                 "and in metres?")
@@ -222,11 +257,7 @@ def _infer(space: ShapeSpace, observed_m, cfg: InferenceConfig, table_z_m: float
         if change < cfg.tolerance:
             converged = True
             break
-    x, r, t = energy.split(p)
-    R, _ = rotation_and_derivatives(cfg.rotation, r)
-    local = Z0_all + np.tensordot(x, B_all, axes=1)  # = space.dense_shape(x), from the basis already built
-    return InferenceResult(x.copy(), R, t.copy(), r.copy(), local @ R.T + t, local, it, sigma2, E,
-                           time.perf_counter() - t_start, converged)
+    return p, it, sigma2, E, converged, float(cKDTree(y).query(O)[0].mean())
 
 
 def rigid_baseline(space: ShapeSpace, observed_m, w: float = 0.1, table_z_m: float | None = None,
@@ -239,6 +270,32 @@ def rigid_baseline(space: ShapeSpace, observed_m, w: float = 0.1, table_z_m: flo
     t0 = initial_translation(model, O, table_z_m)
     _, T = RigidCPD(scale=False, w=w, tolerance=1e-6).register(O, model + t0)
     return T.apply(dense + t0)
+
+
+def rigid_scale_baseline(space: ShapeSpace, observed_m, config: InferenceConfig | None = None,
+                         table_z_m: float | None = None) -> np.ndarray:
+    """The dense canonical model fitted to the view by a similarity under the same constraints and EM
+    as :func:`infer_shape` (same rotation model, start, table height, outliers, σ² schedule): the
+    one "latent" is a scale about the model's bottom centre, ``z(s) = Z0 + s (Z0 - c)`` (size ×(1 + s),
+    |s| ≤ 0.5, no prior). Returns the placed model (M0, 3)."""
+    cfg = config or InferenceConfig()
+    Z0 = space.canonical_dense_
+    c = np.array([*Z0[:, :2].mean(axis=0), Z0[:, 2].min()])
+    basis = _FixedBasis(Z0, (Z0 - c)[None])
+    with threadpool_limits(limits=1, user_api="blas"):
+        res = _infer(basis, observed_m, replace(cfg, latent_prior=0.0, latent_bound_std=1.0), table_z_m)
+    return res.model_m
+
+
+class _FixedBasis:
+    """The two things :func:`_infer` asks of a shape space, for a given affine basis (Z0, B)."""
+
+    def __init__(self, Z0: np.ndarray, B: np.ndarray):
+        self._Z0, self._B = Z0, B
+        self.explained_variance_ = np.full(B.shape[0], 0.25)  # with latent_bound_std 1: |s| <= 0.5
+
+    def dense_linear_basis(self):
+        return self._Z0, self._B
 
 
 def chamfer_distance(A, B) -> float:
