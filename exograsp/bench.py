@@ -16,6 +16,7 @@ import importlib.util
 import json
 import math
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -49,7 +50,7 @@ class Row:
 def discover(names: list[str] | None = None, folder: Path = BENCH_DIR) -> list[Path]:
     """Benchmark files (defining ``bench(``) in ``folder``, by name; ``names``: substrings to keep."""
     files = sorted(p for p in folder.glob("*.py") if not p.name.startswith("_")
-                   and "\ndef bench(" in p.read_text(encoding="utf-8"))
+                   and re.search(r"^def bench\(", p.read_text(encoding="utf-8"), re.MULTILINE))
     return [p for p in files if not names or any(n in p.stem for n in names)]
 
 

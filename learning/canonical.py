@@ -45,5 +45,7 @@ def mean_shape(canonical: np.ndarray, deformed: list[np.ndarray], clouds: list[n
         warped.append(X - (TY[m] - canonical[m]))
     P = np.vstack(warped)
     k = min(k_smooth, len(P))
+    if k <= 1:
+        return P
     _, nn = cKDTree(P).query(P, k=k)
     return P[nn].mean(axis=1)

@@ -167,13 +167,15 @@ class _Energy:
 def initial_translation(model_m: np.ndarray, observed_m: np.ndarray, table_z_m: float | None = None,
                         start: str = "centroid") -> np.ndarray:
     """Coarse t (3,): model bottom onto the table (or the lowest point); the model's xy centroid onto
-    the view's (``start="centroid"``) or onto the centre of the circle fitted to the view's xy points
-    (``"arc"``: a view sees the near side of the object, whose centre lies behind the points; the
-    centroid is kept when the circle is more than twice the model's xy radius away from it)."""
+    the view's (``start="centroid"``) or onto the centre of the circle fitted to the xy points of the
+    view's sides (``"arc"``: a view sees the near side of the object, whose centre lies behind the
+    points; the centroid is kept when the circle is more than twice the model's xy radius away)."""
     t = np.empty(3)
     centre = observed_m[:, :2].mean(axis=0)
-    if start == "arc":
-        arc = circle_centre_xy(observed_m[:, :2])
+    if start == "arc":  # the circle through the side points (the lowest 15 % of the height, a base, left out)
+        z = observed_m[:, 2]
+        side = observed_m[z > z.min() + 0.15 * (z.max() - z.min())]
+        arc = circle_centre_xy(side[:, :2]) if len(side) >= 3 else None
         r_model = float(np.sqrt(np.mean(np.sum((model_m[:, :2] - model_m[:, :2].mean(axis=0)) ** 2, axis=1))))
         if arc is not None and np.linalg.norm(arc - centre) < 2.0 * r_model:
             centre = arc
