@@ -27,7 +27,7 @@ def run_session(duration_s: float, obj: str = "glass", rate_hz: float | None = N
     """One ``exograsp session --sim`` run: {node: (rate_hz, cycles, overruns, max_period_s)}, latencies [ms],
     message counts, summary."""
     from recordings.reader import Recording
-    from teleop import topics
+    from teleop.bus import topics
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)

@@ -1,0 +1,167 @@
+"""``exograsp node NAME --spec FILE``: run one node of a session in real time on the bus.
+
+    exograsp node hand --spec sessions/20261215-101500-ab12cd.spec.toml
+    exograsp node exo --spec session.toml --set teleop.passivity.enabled=false
+    exograsp node teleop --set 'teleop.force_reflection.gain=[0.0, 0.3, 0.3, 0.3, 0.3]'
+
+The node is built from the session spec by ``exograsp.build.build_nodes(only=NAME)``, the
+same builder lockstep uses. Once running it reports READY on the bus (with the configs it
+built) until the session acknowledges it. SIGINT or SIGTERM stops the loop; the node then
+zeroes/holds its device, disconnects the driver, closes the bus, prints its final counters
+as one JSON line and exits 0 (2 with a one-line error for a bad spec or driver).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+
+from exograsp.spec import NODE_NAMES
+
+log = logging.getLogger("exograsp.node")
+
+NODE_HELP = {
+    "hand": "the Schunk SVH hand node: hand states out, channel targets in",
+    "exo": "the U-HEx exoskeleton node: operator joints out, actuator torques in, passivity at the ports",
+    "teleop": "the bilateral teleop node: mapping, force reflection, null-space torques, watchdogs",
+}
+
+
+def add_spec_arguments(parser: argparse.ArgumentParser, flag: str = "--config") -> None:
+    """``FLAG FILE`` (a session spec TOML) and ``--set KEY=VALUE`` (repeatable)."""
+    g = parser.add_argument_group("session spec (see 'exograsp spec show' and docs/spec.md)")
+    g.add_argument(flag, dest="spec", default=None, metavar="FILE.toml",
+                   help="session spec file (default: the built-in defaults)")
+    g.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="change one setting: dotted key, TOML value, e.g. teleop.rate_hz=200 or "
+                        "'teleop.force_reflection.gain=[0.0, 0.3, 0.3, 0.3, 0.3]' (repeatable; after the file)")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("node", help="run one node of a session (hand, exo or teleop) on the bus",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    kinds = p.add_subparsers(dest="node_kind", metavar="NAME", required=True)
+    for name in NODE_NAMES:
+        sp = kinds.add_parser(name, help=NODE_HELP[name],
+                              description=f"Run {NODE_HELP[name]} (topics: docs/bus.md; settings: docs/spec.md).")
+        add_spec_arguments(sp, "--spec")
+        sp.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds (default: run until SIGINT/SIGTERM)")
+        g = sp.add_argument_group("bus (shorthands for --set bus.connect/bus.listen)")
+        g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                       help="connect to a peer or router, e.g. tcp/192.168.1.10:7447 (repeatable)")
+        g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                       help="listen for peers, e.g. tcp/0.0.0.0:7447 (repeatable)")
+        g = sp.add_argument_group("shorthands (each is one --set)")
+        g.add_argument("--rate-hz", type=float, default=None, help=f"{name}.rate_hz")
+        if name != "teleop":
+            g.add_argument("--driver", default=None, metavar="NAME",
+                           help=f"{name}.driver, a registered driver name: {', '.join(_driver_names(name))}")
+            g.add_argument("--publish-hz", type=float, default=None, help=f"{name}.publish_hz (states)")
+        if name == "hand":
+            g.add_argument("--object", default=None, metavar="NAME",
+                           help="scenario.object.name (sim driver): sphere, glass or a mesh path")
+        if name == "exo":
+            g.add_argument("--program", default=None, metavar="NAME", help="scenario.program (sim driver)")
+            g.add_argument("--seed", type=int, default=None, help="session.seed: offset of the program's seed")
+            g.add_argument("--no-passivity", action="store_true",
+                           help="teleop.passivity.enabled = false (the port energy is still observed)")
+        if name == "teleop":
+            g.add_argument("--feedback-gain", type=float, default=None, help="teleop.feedback_gain")
+        sp.set_defaults(func=run_node)
+
+
+def _driver_names(kind: str) -> list[str]:
+    from hardware.registry import exo_driver_names, hand_driver_names
+
+    return hand_driver_names() if kind == "hand" else exo_driver_names()
+
+
+def node_sets(args) -> list[str]:
+    """The shorthand flags of ``node NAME`` as ``--set`` items."""
+    name = args.node_kind
+    keys = {"rate_hz": f"{name}.rate_hz", "driver": f"{name}.driver", "publish_hz": f"{name}.publish_hz",
+            "object": "scenario.object.name", "program": "scenario.program", "seed": "session.seed",
+            "feedback_gain": "teleop.feedback_gain"}
+    sets = [f"{key}={json.dumps(v)}" for flag, key in keys.items() if (v := getattr(args, flag, None)) is not None]
+    return sets + (["teleop.passivity.enabled=false"] if getattr(args, "no_passivity", False) else [])
+
+
+def bus_sets(args) -> list[str]:
+    """``--connect``/``--listen`` as ``--set bus.connect=[...]`` items (none when not given)."""
+    return [f"bus.{k}={json.dumps(v)}" for k in ("connect", "listen") if (v := getattr(args, k, None))]
+
+
+def low_level_gil_switch(interval_s: float = 2e-4) -> None:
+    """Make the interpreter hand the GIL over every ``interval_s`` (default 0.2 ms): the bus
+    callback threads then delay a 1 kHz loop by at most that much, not by a whole period."""
+    sys.setswitchinterval(interval_s)
+
+
+def run_node(args) -> int:
+    """``exograsp node NAME``: build node NAME of the spec and run it until stopped."""
+    from exograsp.spec_io import load_spec
+    from hardware.errors import HardwareError
+    from teleop.errors import TeleopError
+
+    name = args.node_kind
+    try:
+        spec = load_spec(args.spec, [*node_sets(args), *bus_sets(args), *args.sets])
+        return _serve(name, spec, args.duration)
+    except (TeleopError, HardwareError, ValueError, ImportError) as exc:
+        print(f"exograsp node {name}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _serve(name: str, spec, duration_s: float | None) -> int:
+    from exograsp.build import build_nodes
+    from hardware.clock import WallClock
+    from teleop.bus import ZenohBus
+    from teleop.bus.handshake import Announcer
+    from teleop.runner import run_realtime
+
+    if name in ("hand", "exo"):
+        low_level_gil_switch()
+    clock, stop = WallClock(), threading.Event()
+
+    def on_signal(signum, frame) -> None:
+        log.info("node %s: %s received, stopping", name, signal.Signals(signum).name)
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with ZenohBus(spec.bus) as bus:
+            built = build_nodes(spec, bus, clock, only=(name,))
+            node = built.nodes[name]
+            configs = built.configs()[name]
+            announcer = Announcer(bus, name, lambda: {"configs": configs})
+            log.info("node %s: %s", name, configs["node"])
+            try:
+                print(json.dumps({"node": name, "event": "ready"}), flush=True)
+                stats = run_realtime([node], stop, duration_s=duration_s, clock=clock, on_cycle=built.on_cycle)
+            finally:
+                announcer.close()
+                built.close()
+            summary = {"node": name, "event": "stopped", "counters": node.counters(), "rate": stats.as_dict(),
+                       "callback_errors": bus.callback_errors.total, **_extra_summary(name, built)}
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    log.info("node %s stopped: %s", name, summary)
+    print(json.dumps(summary), flush=True)
+    return 0
+
+
+def _extra_summary(name: str, built) -> dict:
+    node = built.nodes[name]
+    if name == "teleop":
+        return {"status": node.status}
+    out = {"driver": type(node.driver).__name__, "driver_state": node.driver.state.value,
+           "rejected": dict(node.inbox.rejects.counts)}
+    if built.port is not None:
+        out["passivity"] = built.port.summary()
+    return out
