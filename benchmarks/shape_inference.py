@@ -82,7 +82,7 @@ def bench(quick: bool):
     """Rows for ``exograsp bench``: per-stage times against the paper's 10 s; Chamfer against the baselines."""
     from exograsp.bench import Row
 
-    r = evaluate(2 if quick else 20, 2027, n_train=5 if quick else 16, small=quick, echo=lambda *a, **k: None)
+    r = evaluate(1 if quick else 20, 2027, n_train=4 if quick else 16, small=quick, echo=lambda *a, **k: None)
     rows = [Row(f"glass: {stage}", s, "s", "paper's inference time", 10.0) for stage, s in r["times"].items()]
     ch = r["chamfer"].mean(axis=0) * 1e3
     rows += [Row("glass views: Chamfer, shape-space inference", ch[0], "mm", "rigid + scale, same constraints", ch[1]),

@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 #: the inference settings of this benchmark (fixed; see docs/shape_space.md for how they were chosen)
-INFERENCE = dict(model_points=400, max_iterations=40, sigma2_start="nearest", start="multi")
+INFERENCE = dict(model_points=400, max_iterations=40, sigma2_start="nearest", start="arc")
 
 
 def evaluate(n_train: int, n_test: int, seed: int, echo=print) -> dict:
@@ -63,7 +63,7 @@ def bench(quick: bool):
     """Rows for ``exograsp bench``: mean Chamfer against the hindsight-best training scan; time per view."""
     from exograsp.bench import Row
 
-    r = evaluate(5 if quick else 10, 1 if quick else 3, 0, echo=lambda *a, **k: None)
+    r = evaluate(4 if quick else 10, 1 if quick else 3, 0, echo=lambda *a, **k: None)
     return [Row("sparse scans: half-view reconstruction, Chamfer (mean)", float(r["ours"].mean()) * 1e3, "mm",
                 "hindsight-best training scan", float(r["hindsight"].mean()) * 1e3),
             Row("sparse scans: inference per half view (median)", float(np.median(r["times"])), "s",
