@@ -49,13 +49,14 @@ class InferenceConfig:
     weight of the Gaussian latent prior (1.0; 0 = none). latent_bound_std: |x_k| ≤ this many
     standard deviations (3.0). sigma2_min_m2: floor of σ² [m²] ((1.5 mm)²; about the sensor
     noise). model_points / observed_points: farthest-point thinning of the dense model (the
-    deformation field applied to the full canonical cloud) and of the view for the fit (700 / 300).
+    deformation field applied to the full canonical cloud) and of the view for the fit (400 / 300;
+    700 model points cost 1.7x the time for 0.04 mm less Chamfer on the generated glasses).
     start: the coarse xy placement, "centroid" (the view's) or "arc" (the centre of the circle through
     the view's xy points: a half view of a round object; :func:`initial_translation`) or "multi"
     (the centroid and four shifts by half the model's xy radius, each fitted; the one whose model
     lies closest to the view is kept).
     sigma2_start: the first σ², "all_pairs" (CPD's mean squared distance over all pairs) or "nearest"
-    (4 × the mean squared distance from each observed point to its nearest model point, at most the
+    (default; 4 × the mean squared distance from each observed point to its nearest model point, at most the
     former): from a wide start the EM first matches the centroids, which pulls a full model into a
     half view; a start that is already close needs only a local σ.
     outlier_volume: the uniform outlier density, "cpd" (1/N, CPD's choice for unit-size sets: in
@@ -71,10 +72,10 @@ class InferenceConfig:
     latent_prior: float = 1.0
     latent_bound_std: float = 3.0
     sigma2_min_m2: float = 1.5e-3**2
-    model_points: int = 700
+    model_points: int = 400
     observed_points: int = 300
     start: str = "centroid"
-    sigma2_start: str = "all_pairs"
+    sigma2_start: str = "nearest"
     outlier_volume: str = "cpd"
 
     @classmethod
@@ -207,7 +208,8 @@ def _infer(space: ShapeSpace, observed_m, cfg: InferenceConfig, table_z_m: float
     O_full = as_points(observed_m, "observed cloud", dims=3, min_points=10)
     O = O_full[farthest_point_subsample(O_full, cfg.observed_points, 0)]
     Z0_all, B_all = space.dense_linear_basis()
-    sub = farthest_point_subsample(Z0_all, cfg.model_points, 0)
+    sub = (space.dense_subsample(cfg.model_points) if hasattr(space, "dense_subsample")
+           else farthest_point_subsample(Z0_all, cfg.model_points, 0))
     ev = np.maximum(space.explained_variance_, 1e-300)
     energy = _Energy(Z0_all[sub], B_all[:, sub], cfg.rotation, cfg.latent_prior / ev)
     K, nr = energy.K, energy.nr

@@ -229,10 +229,21 @@ class ShapeSpace:
         return self.canonical_dense_ + np.einsum("ij,...jd->...id", self._dense_kernel(), W)
 
     def dense_linear_basis(self) -> tuple[np.ndarray, np.ndarray]:
-        """(Z0 (M0, 3), B (K, M0, 3)) with ``dense_shape(x) = Z0 + Σ_k x_k B_k``."""
+        """(Z0 (M0, 3), B (K, M0, 3)) with ``dense_shape(x) = Z0 + Σ_k x_k B_k`` (cached: read-only arrays)."""
         self._require_fitted()
-        Gd = self._dense_kernel()
-        return self.canonical_dense_ + Gd @ self.w_mean_, np.einsum("ij,kjd->kid", Gd, self.w_basis_)
+        if getattr(self, "_dense_basis", None) is None:
+            Gd = self._dense_kernel()
+            Z0, B = self.canonical_dense_ + Gd @ self.w_mean_, np.einsum("ij,kjd->kid", Gd, self.w_basis_)
+            Z0.flags.writeable = B.flags.writeable = False
+            self._dense_basis = (Z0, B)
+        return self._dense_basis
+
+    def dense_subsample(self, n: int) -> np.ndarray:
+        """Indices of a farthest-point sample of ``n`` points of the dense mean shape (cached per n)."""
+        cache = self.__dict__.setdefault("_dense_subsamples", {})
+        if n not in cache:
+            cache[n] = farthest_point_subsample(self.dense_linear_basis()[0], n, 0)
+        return cache[n]
 
     def _dense_kernel(self) -> np.ndarray:
         """(M0, M) kernel between the dense and the thinned canonical points (cached)."""
