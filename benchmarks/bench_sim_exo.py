@@ -57,22 +57,10 @@ def main() -> None:
         kin.joint_torques(q, np.ones(5))
     print(f"joint_torques, smooth path (warm starts): {1e6 * (time.perf_counter() - t0) / len(path):.0f} us/call")
 
-    clock = SimClock()
-    exo = SimExo(clock=clock, program="power_sphere")  # a moving operator
-    exo.connect()
-    exo.home()
-    dt, period = 1e-3, 0.01  # physics 1 kHz, node at 100 Hz
-    sim_s = 10.0
-    t0 = time.perf_counter()
-    for _ in range(int(sim_s / period)):
-        s = exo.read()
-        exo.write(ExoCommand(-2.0 * np.maximum(s.motor_position_rad - 0.5, 0.0)))
-        exo.advance(period)
-        clock.advance_s(period)
-        exo.pop_events()
-    wall = time.perf_counter() - t0
-    print(f"SimExo lockstep, 1 kHz physics, 100 Hz read/write: {sim_s / wall:.1f}x real time "
-          f"({1e6 * wall / (sim_s / dt):.0f} us per physics step)")
+    sim_s, dt = 10.0, 1e-3
+    rtf = lockstep_rtf(sim_s)
+    print(f"SimExo lockstep, 1 kHz physics, 100 Hz read/write: {rtf:.1f}x real time "
+          f"({1e6 / (rtf * 1e3):.0f} us per physics step)")
 
 
 if __name__ == "__main__":
