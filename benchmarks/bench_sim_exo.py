@@ -57,10 +57,9 @@ def main() -> None:
         kin.joint_torques(q, np.ones(5))
     print(f"joint_torques, smooth path (warm starts): {1e6 * (time.perf_counter() - t0) / len(path):.0f} us/call")
 
-    sim_s, dt = 10.0, 1e-3
-    rtf = lockstep_rtf(sim_s)
+    rtf = lockstep_rtf(10.0)
     print(f"SimExo lockstep, 1 kHz physics, 100 Hz read/write: {rtf:.1f}x real time "
-          f"({1e6 / (rtf * 1e3):.0f} us per physics step)")
+          f"({1e3 / rtf:.0f} us per 1 ms physics step)")
 
 
 if __name__ == "__main__":
