@@ -69,10 +69,14 @@ def run_child(path: Path, quick: bool) -> list[dict]:
     return [asdict(r) for r in rows]
 
 
-def run_all(files: list[Path], quick: bool, timeout_s: float = 1800.0, echo=None) -> tuple[list[Row], list[str]]:
-    """Run every file in its own process; (rows with references resolved, failures)."""
+def run_all(files: list[Path], quick: bool, timeout_s: float = 1800.0, echo=None, after_each=None
+            ) -> tuple[list[Row], list[str]]:
+    """Run every file in its own process; (rows with references resolved, failures).
+    ``after_each(rows, failures)`` is called after each benchmark (e.g. to save partial results)."""
     rows, failures = [], []
     for path in files:
+        if after_each and (rows or failures):
+            after_each(rows, failures)
         if echo:
             echo(f"running {path.stem} ...")
         cmd = [sys.executable, "-m", "exograsp.bench", "--child", str(path)] + (["--quick"] if quick else [])
@@ -126,7 +130,7 @@ def register(subparsers) -> None:
                                           "measured in the same run, and the ratio.")
     p.add_argument("names", nargs="*", metavar="NAME", help="only benchmarks whose file name contains NAME")
     p.add_argument("--quick", action="store_true", help="small sizes: seconds in all (what the test suite runs)")
-    p.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    p.add_argument("--json", metavar="FILE", help="also write the rows as JSON (updated after each benchmark)")
     p.add_argument("--list", action="store_true", help="list the benchmarks found and exit")
     p.set_defaults(func=_cli)
 
@@ -137,15 +141,19 @@ def _cli(args) -> int:
         print("\n".join(p.stem for p in files) or f"no benchmarks found in {BENCH_DIR}")
         return 0 if files else 1
     load = os.getloadavg()[0]
-    rows, failures = run_all(files, args.quick, echo=lambda s: print(s, file=sys.stderr, flush=True))
+
+    def save(rows, failures) -> None:
+        if args.json:
+            Path(args.json).write_text(json.dumps({"quick": args.quick, "load_average": load, "failures": failures,
+                                                   "rows": [{**asdict(r), "ratio": r.ratio} for r in rows]}, indent=1))
+
+    rows, failures = run_all(files, args.quick, echo=lambda s: print(s, file=sys.stderr, flush=True), after_each=save)
     print(f"exograsp bench{' --quick' if args.quick else ''}: {len(files)} benchmarks, load average {load:.1f} "
           f"on {os.cpu_count()} cores at the start (ratios are from the same run)\n")
     print(format_table(rows))
     for f in failures:
         print(f"FAILED {f}", file=sys.stderr)
-    if args.json:
-        Path(args.json).write_text(json.dumps({"quick": args.quick, "load_average": load, "failures": failures,
-                                               "rows": [{**asdict(r), "ratio": r.ratio} for r in rows]}, indent=1))
+    save(rows, failures)
     return 1 if failures else 0
 
 
