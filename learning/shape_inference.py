@@ -37,6 +37,7 @@ from learning.cpd import RigidCPD, as_points, e_step, initial_sigma2
 from learning.errors import LearningError
 from learning.point_clouds import config_from_toml
 from learning.shape_space import ShapeSpace, farthest_point_subsample
+from scipy.spatial import cKDTree
 
 ROTATIONS = ("yaw", "full", "none")
 
@@ -236,8 +237,6 @@ def _infer(space: ShapeSpace, observed_m, cfg: InferenceConfig, table_z_m: float
 
 def _em(energy: _Energy, O: np.ndarray, p: np.ndarray, bounds: list, cfg: InferenceConfig):
     """EM from parameters p: (p, iterations, σ², E, converged, mean distance view -> model)."""
-    from scipy.spatial import cKDTree
-
     sum_O2 = np.sum(O * O, axis=1)
     _, y, _, _ = energy.points(p)
     volume = float(np.prod(np.ptp(y, axis=0) + 1e-3)) if cfg.outlier_volume == "model" else None
@@ -304,7 +303,5 @@ class _FixedBasis:
 
 def chamfer_distance(A, B) -> float:
     """Symmetric Chamfer distance [m]: ½ (mean_a min_b |a - b| + mean_b min_a |a - b|)."""
-    from scipy.spatial import cKDTree
-
     A, B = as_points(A, "A", dims=3), as_points(B, "B", dims=3)
     return 0.5 * float(cKDTree(B).query(A)[0].mean() + cKDTree(A).query(B)[0].mean())

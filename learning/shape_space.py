@@ -39,6 +39,8 @@ from learning.cpd import NonRigidCPD, as_points, gaussian_kernel, truncated_kern
 from learning.errors import NotFittedError, ShapeSpaceError
 from learning.pca_em import PCAEM
 from learning.point_clouds import config_from_toml
+from scipy.spatial import cKDTree
+from tqdm import tqdm
 
 FORMAT = "exograsp.shape_space/1"
 
@@ -87,8 +89,6 @@ class ShapeSpaceWarning(UserWarning):
 
 def point_spacing(points: np.ndarray) -> float:
     """RMS distance from each point to its nearest other point of the same cloud [m]."""
-    from scipy.spatial import cKDTree
-
     return float(np.sqrt(np.mean(cKDTree(points).query(points, k=2)[0][:, 1] ** 2)))
 
 
@@ -137,8 +137,6 @@ class ShapeSpace:
     # ------------------------------------------------------------------ fitting
     def fit(self, canonical, clouds, names=None, metadata: dict | None = None, progress: bool = False) -> "ShapeSpace":
         """Fit from the canonical cloud (M0, 3) and training clouds [(N_i, 3)]; returns self."""
-        from scipy.spatial import cKDTree
-
         cfg = self.config
         canonical = as_points(canonical, "canonical model", dims=3, min_points=4)
         clouds = [as_points(c, f"training cloud {i}", dims=3, min_points=4) for i, c in enumerate(clouds)]
@@ -185,8 +183,6 @@ class ShapeSpace:
     def _progress(items, progress: bool, desc: str):
         if not progress:
             return items
-        from tqdm import tqdm
-
         return tqdm(items, desc=desc, unit="cloud")
 
     def _check_fit_quality(self, names) -> None:

@@ -22,6 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from learning.categories import generate_instances
+from learning.shape_inference import chamfer_distance
+
 
 @dataclass(frozen=True)
 class ScanConfig:
@@ -62,8 +65,6 @@ def half_views(scan: np.ndarray) -> list[tuple[str, np.ndarray]]:
 def scan_category(n_train: int = 10, n_test: int = 3, random_state: int = 0, config: ScanConfig | None = None,
                   category: str = "glass") -> tuple[list[np.ndarray], list[np.ndarray]]:
     """(training scans, test scans) of generated instances of ``category`` (independent streams)."""
-    from learning.categories import generate_instances
-
     rng = np.random.default_rng(np.random.SeedSequence([int(random_state), 7]))
     _, train = generate_instances(category, n_train, random_state, 0)
     _, test = generate_instances(category, n_test, random_state, 1)
@@ -72,7 +73,5 @@ def scan_category(n_train: int = 10, n_test: int = 3, random_state: int = 0, con
 
 def hindsight_best(train: list[np.ndarray], truth: np.ndarray) -> tuple[int, float]:
     """(index, Chamfer [m]) of the training scan closest to ``truth``, both in the object frame."""
-    from learning.shape_inference import chamfer_distance
-
     d = [chamfer_distance(t, truth) for t in train]
     return int(np.argmin(d)), float(np.min(d))

@@ -68,7 +68,8 @@ def register(subparsers) -> None:
         "currents, operator joints, object, label. Writes DIR/demonstrations.parquet and DIR/DATASET.md.",
     )
     p.add_argument("sessions", nargs="+", type=Path, metavar="SESSION", help="recording files or folders of them")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR",
+                   help="folder for the demonstration set: demonstrations.parquet and its card DATASET.md")
     p.add_argument("--label", default=None, help="only episodes with this Feix label")
     p.add_argument("--outcome", default=None, help="only episodes with this outcome (e.g. success)")
     p.add_argument("--max-age", type=float, default=0.1, metavar="S",
@@ -131,7 +132,7 @@ def _record(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from recordings.recorder import Recorder, RecorderConfig, new_session_id
-    from teleop.bus import ZenohBus, bus_config_from_args
+    from teleop.bus import ZenohBus, bus_config_from_args, codec, topics
     from teleop.bus.handshake import Announcer
 
     session_id = args.session_id or new_session_id()
@@ -146,8 +147,12 @@ def _record(args: argparse.Namespace) -> int:
     with ZenohBus(bus_config_from_args(args)) as bus:
         recorder = Recorder(bus, path, metadata, urdf=args.urdf, session_id=session_id,
                             config=config, force=args.force)
-        # subscribed: say so on the bus (with what reached us) until a session acknowledges it
-        announcer = Announcer(bus, "recorder", lambda: {"seen": {k: c.received for k, c in recorder.stats().items()}})
+        # subscribed: say so on the bus until a session acknowledges it, with the nodes whose
+        # READY reached us (their data reaches us too: the session starts them only then)
+        heard: set[str] = set()
+        bus.subscribe(topics.READY, lambda key, payload: heard.add(str(codec.json_from_payload(payload).get("node"))))
+        announcer = Announcer(bus, "recorder", lambda: {"heard": sorted(heard),
+                                                        "seen": {k: c.received for k, c in recorder.stats().items()}})
         print(f"recording to {path} (Ctrl-C to stop)", flush=True)
         t0 = time.monotonic()
         with tqdm(total=args.duration, unit="s", desc="record", disable=args.duration is None) as bar:
@@ -196,6 +201,12 @@ def _export(args: argparse.Namespace) -> int:
     path = export(args.sessions, args.out, ExportFilter(args.label, args.outcome, args.max_age), force=args.force)
     print(f"wrote {pq.read_metadata(path).num_rows} stable grasps to {path} (card: {path.parent / 'DATASET.md'})")
     return 0
+
+
+def _one_line(value) -> str:
+    """A metadata value on one line: a multi-line text (the session spec) as its size."""
+    text = str(value)
+    return f"<{text.count(chr(10)) + 1} lines>" if "\n" in text else text
 
 
 def _fmt_episode(ep, start_ns: int) -> str:
@@ -250,7 +261,7 @@ def _info(args: argparse.Namespace) -> int:
         print("metadata:")
         for name, values in rec.metadata().items():
             if name != RECORDER_STATS_METADATA:
-                print(f"  [{name}] " + ", ".join(f"{k}={v}" for k, v in values.items()))
+                print(f"  [{name}] " + ", ".join(f"{k}={_one_line(v)}" for k, v in values.items()))
         print("attachments: " + (", ".join(f"{k} ({len(v)} B)" for k, v in rec.attachments().items()) or "none"))
         eps = rec.episodes()
         print(f"episodes: {len(eps)}")
