@@ -16,7 +16,7 @@ field evaluated on the moving set equals the fitted points in every mode:
 
 :func:`choose_kernel` picks one: sparse when the truncated kernel keeps under 5 % of the entries,
 low rank (k from the spectrum: every eigenvalue above ``rank_tol`` λ_max) when that needs at most
-M/4 pairs, exact otherwise.
+M/4 pairs (from 1,000 points on), exact otherwise.
 """
 
 from __future__ import annotations
@@ -196,6 +196,8 @@ def choose_kernel(Y: np.ndarray, beta: float, mode: str = "auto", low_rank: int 
     G = gaussian_kernel(Y, Y, beta)
     if mode == "low_rank":
         return LowRankKernel(Y, beta, None, G)
+    if M < 1000:  # auto: below 1,000 points a Cholesky per M-step costs less than finding the spectrum
+        return ExactKernel(Y, beta, G)
     lr = LowRankKernel(Y, beta, None, G)  # auto: low rank if the spectrum decays fast enough
     return lr if lr.rank <= M // 4 else ExactKernel(Y, beta, G)
 

@@ -87,10 +87,11 @@ def test_low_rank_kernel_matches_exact_when_rank_suffices(rng):
     assert Tk.kernel == "low_rank" and np.linalg.matrix_rank(Tk.W, tol=1e-12) <= 3
     TY30, _ = NonRigidCPD(max_iterations=40, low_rank=30).register(X, Y)  # too few: visibly different
     assert np.abs(TY30 - TY).max() > 10 * np.abs(TYk - TY).max()
-    cpd = NonRigidCPD(max_iterations=40)  # auto: a wide kernel on 400 points -> low rank from the spectrum
+    cpd = NonRigidCPD(max_iterations=40, kernel="low_rank")  # k from the spectrum
     TYa, Ta = cpd.register(X, Y)
-    assert cpd.kernel_ == "low_rank" and cpd._K.rank < 400 // 4
+    assert Ta.kernel == "low_rank" and cpd._K.rank < 400 // 4
     assert np.abs(TYa - TY).max() < 1e-5
+    assert choose_kernel(Y, 2.0).mode == "exact"  # auto, below 1,000 points
 
 
 @pytest.mark.parametrize("kwargs", [dict(beta=2.0, low_rank=30), dict(beta=0.5, low_rank=30), dict(beta=2.0),
