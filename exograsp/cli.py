@@ -25,6 +25,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "exograsp.secure",
     "learning.synergy_cli",
     "exograsp.demos_cli",
+    "exograsp.bench",
 )
 
 
