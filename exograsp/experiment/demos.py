@@ -1,0 +1,108 @@
+"""Grasp demonstrations of a category's training objects through the real teleop loop.
+
+For each training ``SimObject`` the virtual operator, worn in the simulated U-HEx, runs its
+program for the category in a lockstep session (exo node + passivity, teleop node with
+force feedback, sim hand node; ``teleop.lockstep.LockstepSession``) while the recorder
+writes every topic to an MCAP file; ``recordings.export.rows_of`` then takes one row per
+stable-grasp mark, exactly as ``exograsp export`` does. The wrist is placed by
+``sim_scenario.WristApproach`` with the category's grasp offset; its grasp pose (object at
+the table origin) is what the grasp frame is learned from.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from exograsp import sim_scenario
+
+#: The operator's program per category (``sim_backend/postures/programs``).
+PROGRAM_FOR_CATEGORY = {"sphere": "power_sphere", "glass": "glass_wrap", "mug": "mug_wrap"}
+#: The wrist's grasp offset per category in the hand frame [m] (see ``sim_scenario``).
+OFFSET_FOR_CATEGORY = {"sphere": sim_scenario.GRASP_OFFSET_FOR_OBJECT["sphere"], "glass": (0.0, 0.0, 0.0),
+                       "mug": (0.0, 0.0, 0.0)}
+
+
+@dataclass(frozen=True)
+class Demonstration:
+    """One exported stable grasp: ``channel_q_rad`` (9,) the hand's posture at the mark,
+    ``channel_current_a`` (9,), the object's name, the wrist's grasp position (3,) [m] (object
+    at the table origin, palm down), its recording and label."""
+
+    object_name: str
+    channel_q_rad: np.ndarray
+    channel_current_a: np.ndarray
+    wrist_pos_m: np.ndarray
+    recording: Path
+    label: str
+
+
+def demonstrate(obj, category: str, out_dir: Path, calibration_dir: Path, seed: int = 0,
+                repetitions: int = 1, approach_s: float = 0.5) -> list[Demonstration]:
+    """Teleoperate grasps of ``obj`` (a ``SimObject``) in lockstep, record them to
+    ``out_dir/<obj.name>.mcap`` and return the exported stable grasps (possibly none)."""
+    from recordings.export import ExportFilter, rows_of
+    from recordings.reader import Recording
+    from recordings.recorder import Recorder
+    from sim_backend.postures.loader import load_program
+    from teleop.lockstep import LockstepSession
+    from teleop.session import SessionConfig
+
+    from exograsp.session_cli import _urdf_path
+
+    program = load_program(PROGRAM_FOR_CATEGORY[category])
+    program = replace(program, seed=program.seed + int(seed),
+                      steps=tuple(replace(s, repetitions=repetitions) for s in program.steps[:1]))
+    step = program.steps[0]
+    per_try = step.approach_s + step.timeout_s + step.hold_s + step.release_s + step.rest_s
+    duration_s = approach_s + 0.3 + repetitions * (1 + step.max_redos) * per_try
+    config = sim_scenario.resolve(SessionConfig(duration_s=duration_s, seed=seed, object_name=obj.name,
+                                                program=program.name, calibration_dir=str(calibration_dir),
+                                                approach_s=approach_s))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"{obj.name}.mcap"
+    path.unlink(missing_ok=True)
+    approach: list = []
+
+    def hand_factory(clock):
+        a = sim_scenario.WristApproach(obj, clock, start_s=0.0, duration_s=approach_s,
+                                       offset_hand_m=OFFSET_FOR_CATEGORY[category])
+        approach.append(a)
+        return a.make_driver(obj), a
+
+    def exo_factory(clock):
+        from sim_backend.sim_exo import SimExo
+        from sim_backend.virtual_operator import VirtualOperator
+
+        return SimExo(operator=VirtualOperator(program), clock=clock)
+
+    def recorder(bus, clock, metadata):
+        metadata = dict(metadata, object={"name": obj.name, "category": category,
+                                          "params": json.dumps(obj.params, default=str)})
+        return Recorder(bus, path, metadata, clock, urdf=_urdf_path())
+
+    session = LockstepSession(config, recorder_factory=recorder, hand_factory=hand_factory,
+                              exo_factory=exo_factory, calibrate=sim_scenario.virtual_calibration, trace=False)
+    with session:
+        operator = session.exo_driver.operator
+
+        def stop_when_done(k: int) -> None:
+            if operator.done:
+                raise _Done
+
+        try:
+            session.run(on_cycle=stop_when_done)
+        except _Done:
+            pass
+    with Recording(path) as rec:
+        rows, _ = rows_of(rec, ExportFilter(outcome="success"))
+    wrist = approach[0].grasp_pos_m - np.array([0.0, 0.0, 0.0])
+    return [Demonstration(obj.name, np.asarray(r["channel_q_rad"]), np.asarray(r["channel_current_a"]),
+                          wrist.copy(), path, r["label"]) for r in rows]
+
+
+class _Done(Exception):
+    """The operator's program has ended: stop the lockstep run."""
