@@ -1,0 +1,191 @@
+"""The whole experiment from scratch: per category training data and model, then the
+evaluation on novel objects, then ``OUT/results.json`` and ``OUT/report.md``.
+
+Sizes: the paper's 9 training spheres and 16 training glasses (12 mugs); ``quick`` uses 4
+training objects per category, shorter CPD runs and a 2 s hold, so a test runs it end to end.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from exograsp.experiment.errors import ExperimentError
+
+CATEGORIES = ("sphere", "glass", "mug")
+N_TRAIN = {"sphere": 9, "glass": 16, "mug": 12}
+N_TRAIN_QUICK = 4
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """categories; n_test novel objects per category; seed; test_meshes (a folder of the
+    user's meshes, one category); quick; out folder; ik ("auto": the synergy IK when
+    installed, "none")."""
+
+    categories: tuple[str, ...] = ("sphere", "glass")
+    n_test: int = 7
+    seed: int = 0
+    test_meshes: str = ""
+    quick: bool = False
+    out: str = "experiment"
+    ik: str = "auto"
+
+
+class Progress:
+    """One tqdm bar over the experiment's units of work (training objects and test objects)."""
+
+    def __init__(self, total: int, enabled: bool):
+        from tqdm import tqdm
+
+        self.enabled = enabled
+        self.bar = tqdm(total=total, desc="experiment", unit="object", disable=not enabled)
+
+    def set(self, text: str) -> None:
+        self.bar.set_description(text[:60])
+
+    def step(self) -> None:
+        self.bar.update(1)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def resolve_ik(name: str):
+    """The IK stage for ``GraspModel.infer`` (``learning.synergy_ik`` when installed) and its name."""
+    if name == "none":
+        return None, "none"
+    try:
+        from learning import synergy_ik  # noqa: F401  (built by the synergy-IK work)
+    except ImportError:
+        if name == "synergy_ik":
+            raise ExperimentError("--ik synergy_ik: learning.synergy_ik is not installed in this tree") from None
+        return None, "none (learning.synergy_ik not available)"
+    return synergy_ik.correct_synergies, "learning.synergy_ik"
+
+
+def test_objects(category: str, cfg: ExperimentConfig) -> list:
+    """The novel objects: generated from the test stream, or the user's meshes."""
+    if cfg.test_meshes:
+        return load_test_meshes(cfg.test_meshes, category)
+    from learning.categories import generate_instances
+
+
+    return generate_instances(category, cfg.n_test, cfg.seed, 1)[0]
+
+
+def load_test_meshes(folder, category: str) -> list:
+    """SimObjects from every .obj/.stl/.ply in ``folder`` (metres, z up, on z = 0)."""
+    from sim_backend.errors import SimError
+    from sim_backend.objects import MESH_SUFFIXES, load_mesh_object
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ExperimentError(f"--test-meshes {folder}: not a folder; give a folder of .obj/.stl/.ply meshes")
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in MESH_SUFFIXES)
+    if not files:
+        raise ExperimentError(f"--test-meshes {folder}: no .obj/.stl/.ply files in it")
+    out = []
+    for path in files:
+        try:
+            out.append(load_mesh_object(path, collision="hull" if category == "sphere" else "decompose"))
+        except SimError as exc:
+            raise ExperimentError(f"--test-meshes: {exc}") from exc
+    return out
+
+
+def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
+    """Run everything; returns the results (also written to ``OUT/results.json``)."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from exograsp.experiment import evaluate, train
+    from sim_backend.depth_camera import DepthCamera
+    from sim_backend.lift_test import LiftConfig
+
+    for c in cfg.categories:
+        if c not in CATEGORIES:
+            raise ExperimentError(f"unknown category {c!r}; valid categories: {', '.join(CATEGORIES)}")
+    if cfg.test_meshes and len(cfg.categories) != 1:
+        raise ExperimentError("--test-meshes evaluates one category: give exactly one --category")
+    if cfg.n_test < 1:
+        raise ExperimentError(f"--n-test must be >= 1, got {cfg.n_test}")
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ik, ik_name = resolve_ik(cfg.ik)
+    tests = {c: test_objects(c, cfg) for c in cfg.categories}
+    n_train = {c: N_TRAIN_QUICK if cfg.quick else N_TRAIN[c] for c in cfg.categories}
+    bar = Progress(sum(n_train.values()) + sum(len(t) for t in tests.values()), progress)
+    camera = DepthCamera()
+    t_start = time.perf_counter()
+    try:
+        data = {c: train.collect(c, n_train[c], cfg.seed, out, cfg.quick, camera, bar) for c in cfg.categories}
+        postures = np.stack([d.channel_q_rad for cd in data.values() for d in cd.demos])
+        synergies = train.fit_synergy_space(postures)
+        source = f"the {len(postures)} grasp demonstrations of this run ({', '.join(cfg.categories)})"
+        models = {c: train.grasp_model(data[c], synergies, cfg.seed, source) for c in cfg.categories}
+        for c, m in models.items():
+            m.save(out / "models" / c)
+        lift = LiftConfig(margin=True, hold_s=2.0 if cfg.quick else 10.0)
+        trials = {}
+        for c in cfg.categories:
+            rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2, CATEGORIES.index(c)]))
+            trials[c] = []
+            for i, obj in enumerate(tests[c]):
+                bar.set(f"{c}: lifting {obj.name}")
+                trials[c].append(evaluate.evaluate_object(models[c], obj, camera, rng, ik=ik, lift=lift,
+                                                          image_dir=out / "failures", view_seed=10_000 + i))
+                bar.step()
+    finally:
+        bar.close()
+    results = summarise(cfg, data, models, synergies, trials, ik_name, source, time.perf_counter() - t_start)
+    (out / "results.json").write_text(json.dumps(results, indent=1, default=_json))
+    from exograsp.experiment.report import write_report
+
+    write_report(out, results, data, models, synergies)
+    return results
+
+
+def summarise(cfg, data, models, synergies, trials, ik_name, synergy_source, wall_s) -> dict:
+    """The results: per category success counts per variant, failures, margins, timings."""
+    from exograsp.experiment.evaluate import VARIANTS
+
+    cats = {}
+    times: dict[str, list] = {}
+    for c, ts in trials.items():
+        entry = {"n": len(ts), "n_train_objects": len(data[c].objects), "n_demonstrations": len(data[c].demos)}
+        for v in VARIANTS:
+            outs = [t.outcomes[v] for t in ts]
+            margins = [o["margin_n"] for o in outs if o["success"] and np.isfinite(o["margin_n"])]
+            fails = {}
+            for o in outs:
+                if not o["success"]:
+                    fails[o["failure"]] = fails.get(o["failure"], 0) + 1
+            entry[v] = {"success": sum(o["success"] for o in outs), "n": len(outs), "failures": fails,
+                        "margin_n_median": float(np.median(margins)) if margins else None}
+        entry["success"] = entry["learned"]["success"]
+        entry["loo_rmse"] = models[c].metadata["loo_rmse"]
+        entry["explained_variance_ratio"] = data[c].space.pca_.explained_variance_ratio_.tolist()
+        entry["trials"] = [asdict(t) for t in ts]
+        cats[c] = entry
+        for t in ts:
+            for k, v in t.timings_s.items():
+                times.setdefault(k, []).append(v)
+    inference = {k: {"median": float(np.median(v)), "mean": float(np.mean(v)), "max": float(np.max(v))}
+                 for k, v in times.items()}
+    return {"config": asdict(cfg), "categories": cats, "inference_s": inference, "ik": ik_name,
+            "synergies": {"source": synergy_source, "n_components": int(synergies.n_components),
+                          "explained_variance_ratio": synergies.all_explained_variance_ratio_.tolist()},
+            "wall_s": wall_s}
+
+
+def _json(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return str(value)

@@ -1,0 +1,109 @@
+"""Training a category's grasp model from scratch (paper Fig. 7).
+
+1. generate the training instances (``learning.categories``) and build the shape space from
+   their model clouds (CPD of the canonical model onto each, PCA-EM);
+2. demonstrate a grasp of every training object through the lockstep teleop loop, recorded
+   and exported (``exograsp.experiment.demos``);
+3. observe each demonstrated object once (virtual depth camera, tabletop segmentation) and
+   register the view in the shape space: its shape descriptor ``x_i``;
+4. synergies ``s_i = Lᵀ (q_i − q̄)`` of the demonstrated postures (``SynergySpace``, fitted on
+   the demonstrations given to :func:`fit_synergy_space`);
+5. the GPs on (x_i, s_i) and the grasp frame from the demonstrated wrist poses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from exograsp.experiment.demos import Demonstration, demonstrate
+from learning.grasp_frame import GraspFrame
+from learning.grasp_inference import GraspModel
+from learning.grasp_learner import GraspLearner
+from learning.shape_inference import InferenceConfig, infer_shape
+from learning.shape_space import ShapeSpace, ShapeSpaceConfig
+from learning.synergies import SynergySpace
+
+#: Latent dimensions of each category's shape space.
+LATENT_DIM = {"sphere": 1, "glass": 2, "mug": 2}
+#: The table top of the MuJoCo scene [m]; the camera's world has its table at z = 0.
+SCENE_TABLE_Z_M = 0.4
+
+
+@dataclass
+class CategoryData:
+    """What training produced for one category."""
+
+    category: str
+    objects: list
+    space: ShapeSpace
+    demos: list[Demonstration]
+    latents: np.ndarray  # (n_demos, K)
+    clouds: list[np.ndarray]  # observed views of the demonstrated objects
+
+
+def observe(obj, camera, xy_m=(0.0, 0.0), yaw_rad: float = 0.0, random_state=0) -> np.ndarray:
+    """One noisy partial view of ``obj`` standing on the camera's table (z = 0), segmented: (N, 3)."""
+    from learning.perception import observed_cloud
+
+    frame = camera.render(obj, object_xy_m=xy_m, yaw_rad=yaw_rad, random_state=random_state)
+    return observed_cloud(frame, random_state=random_state)
+
+
+def build_shape_space(category: str, n_train: int, seed: int, quick: bool, progress: bool):
+    """(training objects, fitted ShapeSpace) of a category."""
+    from learning.categories import canonical_model, generate_instances
+
+    objects, clouds = generate_instances(category, n_train, seed, 0)
+    _, canonical = canonical_model(category)
+    cfg = ShapeSpaceConfig(latent_dim=LATENT_DIM[category], random_state=seed,
+                           max_iterations=60 if quick else 200, training_points=800 if quick else 1500)
+    space = ShapeSpace(cfg).fit(canonical, clouds, names=[o.name for o in objects],
+                                metadata={"category": category}, progress=progress)
+    return objects, space
+
+
+def collect(category: str, n_train: int, seed: int, out: Path, quick: bool, camera, progress) -> CategoryData:
+    """Steps 1-3 for one category."""
+    objects, space = build_shape_space(category, n_train, seed, quick, progress.enabled)
+    demos, latents, clouds = [], [], []
+    for i, obj in enumerate(objects):
+        progress.set(f"{category}: teleoperating {obj.name}")
+        got = demonstrate(obj, category, out / "recordings" / category, out / "calibration", seed=seed + i)
+        if got:
+            cloud = observe(obj, camera, random_state=seed * 1000 + i)
+            x = infer_shape(space, cloud, InferenceConfig(), table_z_m=0.0).x
+            for d in got:
+                demos.append(d)
+                latents.append(x)
+            clouds.append(cloud)
+        progress.step()
+    if len(demos) < 2:
+        from exograsp.experiment.errors import ExperimentError
+
+        raise ExperimentError(f"{category}: only {len(demos)} of {len(objects)} training objects gave a stable grasp; "
+                              "a grasp learner needs at least 2")
+    return CategoryData(category, objects, space, demos, np.array(latents), clouds)
+
+
+def fit_synergy_space(postures, n_components: int = 3) -> SynergySpace:
+    """The synergy space of the demonstrated channel postures (n, 9)."""
+    postures = np.asarray(postures, float)
+    return SynergySpace(min(n_components, len(postures) - 1)).fit(postures)
+
+
+def grasp_model(data: CategoryData, synergies: SynergySpace, seed: int, synergy_source: str) -> GraspModel:
+    """Steps 4-5: the GPs and the grasp frame."""
+    Q = np.stack([d.channel_q_rad for d in data.demos])
+    S = synergies.transform(Q)
+    learner = GraspLearner(random_state=seed).fit(data.latents, S)
+    wrist_local = np.stack([d.wrist_pos_m - [0.0, 0.0, SCENE_TABLE_Z_M] for d in data.demos])
+    from sim_backend.scene import palm_down_quat_wxyz
+
+    frame = GraspFrame.from_demonstrations(data.space, data.latents, wrist_local, palm_down_quat_wxyz())
+    meta = {"n_demonstrations": len(data.demos), "n_training_objects": len(data.objects),
+            "synergy_source": synergy_source, "loo_rmse": learner.loo_rmse().tolist(),
+            "kernels": learner.kernels()}
+    return GraspModel(data.category, data.space, synergies, learner, frame, InferenceConfig(), meta)

@@ -1,0 +1,110 @@
+"""The pre-grasp wrist pose, defined once on the canonical model and carried by registration.
+
+An anchor point ``a_c`` (3,) is fixed on the canonical model (the top centre of its dense
+cloud). The shape space's deformation field moves it with the instance's latent ``x``
+(the same field that moves every canonical point, ``learning.shape_space``)::
+
+    a(x) = a_c + Σ_m exp(-|a_c - C_m|² / 2β²) W(x)_m                     (object frame)
+
+and the inferred pose (R, t) puts it in the world: ``R a(x) + t``. The wrist's offset ``d``
+(3,) from the anchor, in the object frame, is the mean over the demonstrations of
+``wrist_i - a(x_i)`` (each demonstrated object stood at the table origin, ``x_i`` its
+inferred latent). The pre-grasp pose of a new instance is then
+
+    p_wrist = R (a(x) + d + [0, 0, standoff_m]) + t,    R_wrist = R R_demo
+
+(``standoff_m`` lifts it clear of the object before the hand moves in until contact), so
+the approach follows the instance's size and the object's yaw.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from learning.cpd import gaussian_kernel
+from learning.errors import LearningError
+
+
+def canonical_anchor_m(space) -> np.ndarray:
+    """The anchor on a fitted ``ShapeSpace``'s canonical model: its top centre (3,) [m]."""
+    C = space.canonical_dense_
+    return np.array([*C[:, :2].mean(axis=0), C[:, 2].max()])
+
+
+def carried_anchor_m(space, x, anchor_m=None) -> np.ndarray:
+    """``a(x)`` (3,) in the object frame: the anchor moved by the deformation field of latent ``x``."""
+    a = canonical_anchor_m(space) if anchor_m is None else np.asarray(anchor_m, float)
+    k = gaussian_kernel(a[None, :], space.canonical_, space.beta_eff_m_)  # (1, M)
+    return a + (k @ space.deformation(np.asarray(x, float)))[0]
+
+
+def quat_to_matrix(q_wxyz) -> np.ndarray:
+    w, x, y, z = np.asarray(q_wxyz, float) / np.linalg.norm(q_wxyz)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def matrix_to_quat(R) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method)."""
+    R = np.asarray(R, float)
+    tr = np.trace(R)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+        q = np.empty(4)
+        q[0] = (R[k, j] - R[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (R[j, i] + R[i, j]) / s
+        q[1 + k] = (R[k, i] + R[i, k]) / s
+    q = np.asarray(q, float)
+    return q / np.linalg.norm(q) * (1 if q[0] >= 0 else -1)
+
+
+@dataclass(frozen=True)
+class GraspFrame:
+    """anchor_m (3,) on the canonical model; offset_m (3,) wrist minus carried anchor (object
+    frame); quat_wxyz (4,) the demonstrations' wrist orientation; standoff_m (0.02)."""
+
+    anchor_m: tuple[float, float, float]
+    offset_m: tuple[float, float, float]
+    quat_wxyz: tuple[float, float, float, float]
+    standoff_m: float = 0.02
+
+    @classmethod
+    def from_demonstrations(cls, space, latents, wrist_pos_m, quat_wxyz, standoff_m: float = 0.02) -> "GraspFrame":
+        """From demonstrated wrist positions (n, 3) (object frame) and the objects' latents (n, K)."""
+        latents, wrist = np.atleast_2d(latents), np.atleast_2d(np.asarray(wrist_pos_m, float))
+        if len(latents) != len(wrist) or len(wrist) == 0:
+            raise LearningError(f"one latent per demonstrated wrist position, got {len(latents)} and {len(wrist)}")
+        anchor = canonical_anchor_m(space)
+        offsets = wrist - np.stack([carried_anchor_m(space, x, anchor) for x in latents])
+        return cls(tuple(anchor), tuple(offsets.mean(axis=0)), tuple(float(v) for v in quat_wxyz), standoff_m)
+
+    def wrist_pose(self, space, x, R=np.eye(3), t=np.zeros(3)) -> tuple[np.ndarray, np.ndarray]:
+        """Pre-grasp wrist (position (3,) [m], quaternion (4,) w x y z) in the view's frame."""
+        local = carried_anchor_m(space, x, self.anchor_m) + np.asarray(self.offset_m) + [0.0, 0.0, self.standoff_m]
+        R = np.asarray(R, float)
+        return R @ local + np.asarray(t, float), matrix_to_quat(R @ quat_to_matrix(self.quat_wxyz))
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        path.write_text(json.dumps(asdict(self), indent=2))
+        return path
+
+    @classmethod
+    def load(cls, path) -> "GraspFrame":
+        try:
+            data = json.loads(Path(path).read_text())
+            return cls(tuple(data["anchor_m"]), tuple(data["offset_m"]), tuple(data["quat_wxyz"]),
+                       float(data.get("standoff_m", 0.02)))
+        except (OSError, KeyError, ValueError, TypeError) as exc:
+            raise LearningError(f"{path}: not a grasp frame written by GraspFrame.save ({exc})") from exc
