@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "recordings.cli",
     "sim_backend.cli",
     "learning.cli",
+    "exograsp.experiment.cli",
 )
 
 

@@ -8,6 +8,11 @@ centred on the identity, so the mean-activation instance *is* the canonical mode
 - glass: ``scale_xy`` (diameter) ~ N(1, 0.12^2), ``scale_z`` (height) ~ N(1, 0.15^2),
   ``projective_xy`` (top/bottom taper) ~ N(0, 0.08^2); diameter in [0.045, 0.10] m,
   height in [0.07, 0.18] m (what the SVH can hold).
+- mug, two parts: body ``scale_xy`` ~ N(1, 0.1^2), ``scale_z`` ~ N(1, 0.12^2); handle
+  ``scale_global`` ~ N(1, 0.12^2). The parts' activations set the procedural mug's
+  dimensions (``make_mug``: body diameter and height; handle reach, thickness and, with the
+  body height, its span), so the handle stays on the wall; width (with the handle) in
+  [0.08, 0.15] m, height in [0.07, 0.13] m.
 
 Training and test sets draw from independent streams of one seed
 (``SeedSequence([random_state, 0 | 1])``), so a test set never repeats a training instance.
@@ -25,9 +30,9 @@ from learning.errors import PointCloudError
 from learning.object_generation import ObjectGenerator, Part, deform_object, max_extent, min_extent
 from learning.point_clouds import ModelCloudConfig, model_point_cloud, read_point_cloud
 from sim_backend.errors import SimError
-from sim_backend.objects import SimObject, load_mesh_object, make_glass, make_sphere
+from sim_backend.objects import SimObject, load_mesh_object, make_glass, make_mug, make_sphere
 
-CATEGORIES = ("sphere", "glass")
+CATEGORIES = ("sphere", "glass", "mug")
 CLOUD_SUFFIXES = (".pcd", ".xyz", ".pts")
 MESH_SUFFIXES = (".obj", ".stl")
 FOLDER_SUFFIXES = CLOUD_SUFFIXES + MESH_SUFFIXES + (".ply",)
@@ -40,6 +45,8 @@ def canonical_object(category: str) -> SimObject:
         return make_sphere(radius_m=0.04, mass_kg=0.12)
     if category == "glass":
         return make_glass()
+    if category == "mug":
+        return make_mug()
     raise PointCloudError(f"unknown category {category!r}; valid categories: {', '.join(CATEGORIES)}")
 
 
@@ -52,6 +59,10 @@ def category_generator(category: str) -> ObjectGenerator:
         part = Part("object", ("scale_xy", "scale_z", "projective_xy"), (1.0, 1.0, 0.0),
                     np.diag([0.12**2, 0.15**2, 0.08**2]))
         return ObjectGenerator([part], [max_extent((0.10, 0.10, 0.18)), min_extent((0.045, 0.045, 0.07))])
+    if category == "mug":
+        body = Part("body", ("scale_xy", "scale_z"), (1.0, 1.0), np.diag([0.1**2, 0.12**2]))
+        handle = Part("handle", ("scale_global",), (1.0,), np.diag([0.12**2]))
+        return ObjectGenerator([body, handle], [max_extent((0.15, 0.10, 0.13)), min_extent((0.08, 0.05, 0.07))])
     raise PointCloudError(f"unknown category {category!r}; valid categories: {', '.join(CATEGORIES)}")
 
 
@@ -59,6 +70,8 @@ def measured_params(category: str, vertices_m: np.ndarray) -> dict:
     """Dimensions measured on a mesh: sphere radius, or glass height, outer diameters, wall [m]."""
     if category == "sphere":
         return {"radius_m": float(np.ptp(vertices_m, axis=0).mean() / 2)}
+    if category == "mug":
+        return {"height_m": float(np.ptp(vertices_m[:, 2])), "width_m": float(np.ptp(vertices_m[:, 0]))}
     z = vertices_m[:, 2]
     r = np.hypot(vertices_m[:, 0], vertices_m[:, 1])
     h = float(z.max() - z.min())
@@ -75,6 +88,8 @@ def canonical_model(category: str, cloud_config: ModelCloudConfig | None = None)
     """(canonical SimObject, its model cloud (N, 3)): the mean-activation instance."""
     generator = category_generator(category)
     mean = {part.name: np.asarray(part.mean, float) for part in generator.parts}
+    if category == "mug":
+        return _mug(mean, f"{category}_canonical"), model_point_cloud(_mug(mean, "mug_canonical"), cloud_config)
     obj = _instance(canonical_object(category), category, generator, mean, f"{category}_canonical")
     return obj, model_point_cloud(obj, cloud_config)
 
@@ -90,8 +105,11 @@ def generate_instances(category: str, n: int, random_state=0, stream: int = 0,
     objects, clouds = [], []
     kind = "train" if stream == 0 else "test"
     for i in range(n):
-        _, activations = generator.sample(base.vertices_m, rng)
-        obj = _instance(base, category, generator, activations, f"{category}_{kind}_{i:02d}")
+        if category == "mug":
+            obj = _sample_mug(generator, rng, f"{category}_{kind}_{i:02d}")
+        else:
+            _, activations = generator.sample(base.vertices_m, rng)
+            obj = _instance(base, category, generator, activations, f"{category}_{kind}_{i:02d}")
         objects.append(obj)
         clouds.append(model_point_cloud(obj, cloud_config))
     return objects, clouds
@@ -123,6 +141,39 @@ def _instance(base: SimObject, category: str, generator: ObjectGenerator, activa
     params = dict(obj.params, **measured_params(category, obj.vertices_m))
     return SimObject(obj.name, obj.category, params, obj.vertices_m, obj.faces, obj.mass_kg, obj.friction,
                      obj.collision)
+
+
+def _mug(activations: dict, name: str) -> SimObject:
+    """The procedural mug of the parts' activations (see the module docstring)."""
+    s_xy, s_z = (float(a) for a in activations["body"])
+    s_h = float(activations["handle"][0])
+    base = make_mug()
+    p = base.params
+    height = p["height_m"] * s_z
+    obj = make_mug(height_m=height, diameter_m=p["diameter_m"] * s_xy,
+                   handle_height_m=min(p["handle_height_m"] * s_z * s_h, 0.8 * height),
+                   handle_reach_m=p["handle_reach_m"] * s_h, handle_thickness_m=p["handle_thickness_m"] * s_h,
+                   mass_kg=base.mass_kg * s_xy**2 * s_z)
+    params = dict(obj.params, activations={k: [float(x) for x in v] for k, v in activations.items()},
+                  **measured_params("mug", obj.vertices_m))
+    return SimObject(name, "mug", params, obj.vertices_m, obj.faces, obj.mass_kg, obj.friction, obj.collision)
+
+
+def _sample_mug(generator: ObjectGenerator, rng, name: str) -> SimObject:
+    """One mug meeting the generator's constraints (the parts' activations drawn together)."""
+    for _ in range(generator.max_tries):
+        activations = generator.sample_activations(rng)
+        try:
+            obj = _mug(activations, name)
+        except SimError:
+            generator._reject("degenerate mug")
+            continue
+        failed = [c.name for c in generator.constraints if not c(obj.vertices_m)]
+        if not failed:
+            return obj
+        for c in failed:
+            generator._reject(c)
+    raise PointCloudError(f"no mug met the constraints in {generator.max_tries} tries: {generator.rejections_}")
 
 
 # ===================================================================== users' folders

@@ -51,7 +51,7 @@ class LiftConfig:
     press_m: float = 0.008
     close_s: float = 0.8
     settle_s: float = 0.4
-    squeeze_rad: float = 0.15
+    squeeze_rad: float = 0.3
     lift_m: float = 0.10
     lift_s: float = 1.0
     hold_s: float = 10.0

@@ -9,6 +9,8 @@ z up.
 - glass: a hollow tapered cylinder. Its wall is a ring of ``n_segments`` convex pieces (the
   hull of an annular sector of the wall, 8 corners each) and its bottom is a convex plate,
   so fingers can enter the glass; it is never a solid convex hull.
+- mug: a straight glass (the body) with a handle on its -x side, the handle a chain of
+  convex pieces (hulls of consecutive square cross-sections along a half ellipse).
 - user mesh (.obj/.stl/.ply): collision is its convex hull, or on request a CoACD convex
   decomposition (for hollow shapes: cups, bowls, handles).
 
@@ -29,7 +31,7 @@ import numpy as np
 from sim_backend.errors import SimError
 from sim_backend.mesh_geometry import convex_decomposition, convex_hull, is_closed, revolve, volume_integrals
 
-OBJECT_NAMES = ("sphere", "glass")
+OBJECT_NAMES = ("sphere", "glass", "mug")
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
 
 
@@ -192,6 +194,37 @@ def make_glass(
     return SimObject("glass", "glass", params, verts, faces, mass_kg, friction, tuple(col))
 
 
+def make_mug(height_m: float = 0.095, diameter_m: float = 0.08, wall_m: float = 0.005,
+             handle_height_m: float = 0.06, handle_reach_m: float = 0.03, handle_thickness_m: float = 0.012,
+             mass_kg: float = 0.25, friction: float = 1.0, n_handle: int = 6) -> SimObject:
+    """A mug: a straight hollow body (``make_glass`` with equal diameters) and a handle on
+    its -x side spanning ``handle_height_m`` about mid height, ``handle_reach_m`` out from the
+    wall, of square section ``handle_thickness_m``. Handle pieces overlap the wall by half a
+    thickness, so the two parts are one rigid object."""
+    _check_positive(handle_height_m=handle_height_m, handle_reach_m=handle_reach_m,
+                    handle_thickness_m=handle_thickness_m)
+    if handle_height_m + handle_thickness_m >= height_m:
+        raise SimError(f"mug handle_height_m={handle_height_m} (+ thickness) must be less than height_m={height_m}")
+    body = make_glass(height_m, diameter_m, diameter_m, wall_m, mass_kg, friction)
+    r, zc, w = diameter_m / 2, height_m / 2, handle_thickness_m / 2
+    theta = np.linspace(0.0, np.pi, n_handle + 1)
+    centre = np.column_stack([-(r - w + handle_reach_m * np.sin(theta)), np.zeros_like(theta),
+                              zc - handle_height_m / 2 * np.cos(theta)])
+    pieces, verts, faces = [], [body.vertices_m], [body.faces]
+    offset = len(body.vertices_m)
+    for a, b in zip(centre[:-1], centre[1:]):
+        corners = np.array([p + [dx, dy, dz] for p in (a, b) for dx in (-w, w) for dy in (-w, w) for dz in (-w, w)])
+        hv, hf = convex_hull(corners, source="mug handle")
+        pieces.append(CollisionGeom("mesh", vertices_m=hv))
+        verts.append(hv)
+        faces.append(hf + offset)
+        offset += len(hv)
+    params = {"height_m": height_m, "diameter_m": diameter_m, "wall_m": wall_m, "handle_height_m": handle_height_m,
+              "handle_reach_m": handle_reach_m, "handle_thickness_m": handle_thickness_m}
+    return SimObject("mug", "mug", params, np.vstack(verts), np.vstack(faces), mass_kg, friction,
+                     body.collision + tuple(pieces))
+
+
 # ===================================================================== user meshes
 COLLISION_MODES = ("hull", "decompose")
 
@@ -251,6 +284,8 @@ def make_object(name: str, **params) -> SimObject:
         return make_sphere(**params)
     if name == "glass":
         return make_glass(**params)
+    if name == "mug":
+        return make_mug(**params)
     if Path(name).suffix.lower() in MESH_SUFFIXES:
         return load_mesh_object(name, **params)
     raise SimError(f"unknown object {name!r}; valid names: {', '.join(OBJECT_NAMES)} "
