@@ -30,6 +30,9 @@ def register(subparsers) -> None:
     p.add_argument("--ik", choices=("auto", "none", "synergy_ik"), default="auto",
                    help="self-collision correction of the inferred synergies (default: auto = learning.synergy_ik "
                         "when installed)")
+    p.add_argument("--synergies", choices=("auto", "taxonomy", "demos"), default="auto",
+                   help="fit the synergy space on the operator's taxonomy session (the paper's 31 postures) or on "
+                        "this run's grasp demonstrations (default: auto = taxonomy, demos with --quick)")
     p.add_argument("--out", type=Path, default=Path("experiment"), help="output folder (default: experiment/)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line (last line of output)")
     p.set_defaults(func=_cmd_experiment)
@@ -56,7 +59,7 @@ def _cmd_experiment(args) -> int:
 
     cfg = ExperimentConfig(categories=tuple(args.category or ("sphere", "glass")), n_test=args.n_test,
                            seed=args.seed, test_meshes=str(args.test_meshes or ""), quick=args.quick,
-                           out=str(args.out), ik=args.ik)
+                           out=str(args.out), ik=args.ik, synergies=args.synergies)
     try:
         results = run_experiment(cfg, progress=sys.stderr.isatty())
     except (ExperimentError, LearningError, SimError) as exc:

@@ -44,14 +44,7 @@ def demonstrate(obj, category: str, out_dir: Path, calibration_dir: Path, seed: 
                 repetitions: int = 1, approach_s: float = 0.5) -> list[Demonstration]:
     """Teleoperate grasps of ``obj`` (a ``SimObject``) in lockstep, record them to
     ``out_dir/<obj.name>.mcap`` and return the exported stable grasps (possibly none)."""
-    from recordings.export import ExportFilter, rows_of
-    from recordings.reader import Recording
-    from recordings.recorder import Recorder
     from sim_backend.postures.loader import load_program
-    from teleop.lockstep import LockstepSession
-    from teleop.session import SessionConfig
-
-    from exograsp.session_cli import _urdf_path
 
     program = load_program(PROGRAM_FOR_CATEGORY[category])
     program = replace(program, seed=program.seed + int(seed),
@@ -59,19 +52,34 @@ def demonstrate(obj, category: str, out_dir: Path, calibration_dir: Path, seed: 
     step = program.steps[0]
     per_try = step.approach_s + step.timeout_s + step.hold_s + step.release_s + step.rest_s
     duration_s = approach_s + 0.3 + repetitions * (1 + step.max_redos) * per_try
-    config = sim_scenario.resolve(SessionConfig(duration_s=duration_s, seed=seed, object_name=obj.name,
-                                                program=program.name, calibration_dir=str(calibration_dir),
-                                                approach_s=approach_s))
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{obj.name}.mcap"
-    path.unlink(missing_ok=True)
-    approach: list = []
 
     def hand_factory(clock):
         a = sim_scenario.WristApproach(obj, clock, start_s=0.0, duration_s=approach_s,
                                        offset_hand_m=OFFSET_FOR_CATEGORY[category])
-        approach.append(a)
         return a.make_driver(obj), a
+
+    wrist = sim_scenario.WristApproach(obj, None, offset_hand_m=OFFSET_FOR_CATEGORY[category]).grasp_pos_m
+    return _record(program, obj, category, out_dir / f"{obj.name}.mcap", calibration_dir, seed, duration_s,
+                   hand_factory, wrist, approach_s)
+
+
+def _record(program, obj, category: str, path: Path, calibration_dir: Path, seed: int, duration_s: float,
+            hand_factory, wrist_pos_m, approach_s: float = 0.5) -> list[Demonstration]:
+    """Run ``program`` in a recorded lockstep session until it ends; export its stable grasps."""
+    from recordings.export import ExportFilter, rows_of
+    from recordings.reader import Recording
+    from recordings.recorder import Recorder
+    from teleop.lockstep import LockstepSession
+    from teleop.session import SessionConfig
+
+    from exograsp.session_cli import _urdf_path
+
+    name = obj.name if obj is not None else "none"
+    config = sim_scenario.resolve(SessionConfig(duration_s=duration_s, seed=seed, object_name=name,
+                                                program=program.name, calibration_dir=str(calibration_dir),
+                                                approach_s=approach_s))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.unlink(missing_ok=True)
 
     def exo_factory(clock):
         from sim_backend.sim_exo import SimExo
@@ -80,8 +88,8 @@ def demonstrate(obj, category: str, out_dir: Path, calibration_dir: Path, seed: 
         return SimExo(operator=VirtualOperator(program), clock=clock)
 
     def recorder(bus, clock, metadata):
-        metadata = dict(metadata, object={"name": obj.name, "category": category,
-                                          "params": json.dumps(obj.params, default=str)})
+        params = json.dumps(obj.params, default=str) if obj is not None else "{}"
+        metadata = dict(metadata, object={"name": name, "category": category, "params": params})
         return Recorder(bus, path, metadata, clock, urdf=_urdf_path())
 
     session = LockstepSession(config, recorder_factory=recorder, hand_factory=hand_factory,
@@ -99,9 +107,26 @@ def demonstrate(obj, category: str, out_dir: Path, calibration_dir: Path, seed: 
             pass
     with Recording(path) as rec:
         rows, _ = rows_of(rec, ExportFilter(outcome="success"))
-    wrist = approach[0].grasp_pos_m - np.array([0.0, 0.0, 0.0])
-    return [Demonstration(obj.name, np.asarray(r["channel_q_rad"]), np.asarray(r["channel_current_a"]),
-                          wrist.copy(), path, r["label"]) for r in rows]
+    return [Demonstration(name, np.asarray(r["channel_q_rad"]), np.asarray(r["channel_current_a"]),
+                          np.asarray(wrist_pos_m, float).copy(), path, r["label"]) for r in rows]
+
+
+def demonstrate_taxonomy(out_dir: Path, calibration_dir: Path, seed: int = 0) -> list[Demonstration]:
+    """The paper's synergy session: the operator's ``taxonomy`` program (26 feasible Feix
+    grasps and 5 open configurations, in free air) teleoperated in lockstep and recorded to
+    ``out_dir/taxonomy.mcap``; returns its exported postures."""
+    from sim_backend.postures.loader import load_program
+
+    program = load_program("taxonomy")
+    per = sum(s.approach_s + s.close_s + s.timeout_s / 2 + s.hold_s + s.release_s + s.rest_s for s in program.steps)
+
+    def hand_factory(clock):
+        from sim_backend.sim_hand import SimHand
+
+        return SimHand(clock=clock), None
+
+    return _record(program, None, "taxonomy", out_dir / "taxonomy.mcap", calibration_dir, seed, per, hand_factory,
+                   np.full(3, np.nan))
 
 
 class _Done(Exception):

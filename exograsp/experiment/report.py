@@ -115,8 +115,8 @@ def write_report(out: Path, results: dict, data: dict, models: dict, synergies) 
         cells = [f"{e[v]['success']}/{e[v]['n']}" for v in VARIANTS]
         lines.append(f"| {c} | {e['n_train_objects']} / {e['n_demonstrations']} | " + " | ".join(cells)
                      + f" | {paper_for.get(c, '—')} |")
-    lines += ["", "Lift margin (median extra downward load held after a successful 10 s hold, N; "
-              f"capped at the test's maximum):", "",
+    lines += ["", "Lift margin (median extra downward load on the object held after a successful "
+              f"{results.get('hold_s', 10):g} s hold, N; the ramp stops at 30 N):", "",
               "| category | " + " | ".join(VARIANTS) + " |", "|---|" + "---|" * len(VARIANTS)]
     for c, e in cats.items():
         lines.append(f"| {c} | " + " | ".join("—" if e[v]["margin_n_median"] is None else f"{e[v]['margin_n_median']:.1f}"

@@ -25,7 +25,9 @@ N_TRAIN_QUICK = 4
 class ExperimentConfig:
     """categories; n_test novel objects per category; seed; test_meshes (a folder of the
     user's meshes, one category); quick; out folder; ik ("auto": the synergy IK when
-    installed, "none")."""
+    installed, "none"); synergies: what the synergy space is fitted on ("taxonomy": the
+    operator's taxonomy session, the paper's 26 Feix grasps + 5 open configurations;
+    "demos": this run's grasp demonstrations; "auto": taxonomy, or demos when quick)."""
 
     categories: tuple[str, ...] = ("sphere", "glass")
     n_test: int = 7
@@ -34,6 +36,7 @@ class ExperimentConfig:
     quick: bool = False
     out: str = "experiment"
     ik: str = "auto"
+    synergies: str = "auto"
 
 
 class Progress:
@@ -124,9 +127,7 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
     t_start = time.perf_counter()
     try:
         data = {c: train.collect(c, n_train[c], cfg.seed, out, cfg.quick, camera, bar) for c in cfg.categories}
-        postures = np.stack([d.channel_q_rad for cd in data.values() for d in cd.demos])
-        synergies = train.fit_synergy_space(postures)
-        source = f"the {len(postures)} grasp demonstrations of this run ({', '.join(cfg.categories)})"
+        synergies, source = _synergy_space(cfg, data, out)
         models = {c: train.grasp_model(data[c], synergies, cfg.seed, source) for c in cfg.categories}
         for c, m in models.items():
             m.save(out / "models" / c)
@@ -143,11 +144,30 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
     finally:
         bar.close()
     results = summarise(cfg, data, models, synergies, trials, ik_name, source, time.perf_counter() - t_start)
+    results["hold_s"] = lift.hold_s
     (out / "results.json").write_text(json.dumps(results, indent=1, default=_json))
     from exograsp.experiment.report import write_report
 
     write_report(out, results, data, models, synergies)
     return results
+
+
+def _synergy_space(cfg: ExperimentConfig, data: dict, out: Path):
+    """(SynergySpace, a sentence saying what it was fitted on)."""
+    from exograsp.experiment import train
+    from exograsp.experiment.demos import demonstrate_taxonomy
+
+    which = cfg.synergies if cfg.synergies != "auto" else ("demos" if cfg.quick else "taxonomy")
+    if which == "taxonomy":
+        demos = demonstrate_taxonomy(out / "recordings", out / "calibration", cfg.seed)
+        postures = np.stack([d.channel_q_rad for d in demos])
+        return train.fit_synergy_space(postures), (f"the {len(postures)} postures of the operator's taxonomy session "
+                                                   "(26 Feix grasps + 5 open configurations, teleoperated in lockstep)")
+    if which != "demos":
+        raise ExperimentError(f"synergies must be taxonomy, demos or auto, got {cfg.synergies!r}")
+    postures = np.stack([d.channel_q_rad for cd in data.values() for d in cd.demos])
+    return train.fit_synergy_space(postures), (f"the {len(postures)} grasp demonstrations of this run "
+                                               f"({', '.join(cfg.categories)})")
 
 
 def summarise(cfg, data, models, synergies, trials, ik_name, synergy_source, wall_s) -> dict:

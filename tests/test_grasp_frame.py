@@ -1,0 +1,57 @@
+"""The grasp frame: carried through the deformation field and the pose; quaternion helpers."""
+
+import numpy as np
+import pytest
+
+from learning.categories import canonical_model, generate_instances
+from learning.errors import LearningError
+from learning.grasp_frame import GraspFrame, carried_anchor_m, matrix_to_quat, quat_to_matrix
+from learning.shape_space import ShapeSpace, ShapeSpaceConfig
+
+
+@pytest.fixture(scope="module")
+def sphere_space():
+    objects, clouds = generate_instances("sphere", 5, 0, 0)
+    _, canonical = canonical_model("sphere")
+    cfg = ShapeSpaceConfig(latent_dim=1, max_iterations=60, canonical_points=300, training_points=600)
+    return objects, ShapeSpace(cfg).fit(canonical, clouds)
+
+
+def test_quaternions_round_trip():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.standard_normal(4)
+        q /= np.linalg.norm(q)
+        q *= np.sign(q[0])
+        R = quat_to_matrix(q)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(matrix_to_quat(R), q, atol=1e-9)
+
+
+def test_the_anchor_follows_the_top_of_each_training_sphere(sphere_space):
+    objects, space = sphere_space
+    for obj, x in zip(objects, space.latents_):
+        top = obj.vertices_m[:, 2].max()  # the sphere's top point (its diameter)
+        a = carried_anchor_m(space, x)
+        assert abs(a[2] - top) < 0.15 * top, (a, top)
+    tops = [o.vertices_m[:, 2].max() for o in objects]
+    carried = [carried_anchor_m(space, x)[2] for x in space.latents_]
+    assert np.corrcoef(tops, carried)[0, 1] > 0.95  # it adapts to the size, not a constant
+
+
+def test_wrist_pose_is_carried_by_a_planted_pose(sphere_space, tmp_path):
+    _, space = sphere_space
+    wrist_local = np.array([[-0.12, 0.0, 0.15]] * len(space.latents_))
+    frame = GraspFrame.from_demonstrations(space, space.latents_, wrist_local, (0.5, -0.5, 0.5, -0.5))
+    x = space.latents_[2]
+    p0, q0 = frame.wrist_pose(space, x)
+    yaw = 0.7
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    t = np.array([0.1, -0.05, 0.0])
+    p1, q1 = frame.wrist_pose(space, x, R, t)
+    np.testing.assert_allclose(p1, R @ p0 + t, atol=1e-12)
+    np.testing.assert_allclose(quat_to_matrix(q1), R @ quat_to_matrix(q0), atol=1e-12)
+    again = GraspFrame.load(frame.save(tmp_path / "f.json"))
+    np.testing.assert_allclose(again.wrist_pose(space, x)[0], p0)
+    with pytest.raises(LearningError, match="one latent per"):
+        GraspFrame.from_demonstrations(space, space.latents_, wrist_local[:2], (1, 0, 0, 0))
