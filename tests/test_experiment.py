@@ -1,0 +1,100 @@
+"""``exograsp experiment``: options and test meshes; ``--quick`` end to end (slow); ``exograsp infer``."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from exograsp.experiment.errors import ExperimentError
+from exograsp.experiment.run import ExperimentConfig, load_test_meshes, run_experiment
+from learning.categories import generate_instances
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _write_obj(path: Path, verts, faces) -> None:
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in verts] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_test_meshes_are_loaded_and_bad_ones_named(tmp_path):
+    from sim_backend.objects import make_sphere
+
+    s = make_sphere(0.035)
+    _write_obj(tmp_path / "ball.obj", s.vertices_m, s.faces)
+    objs = load_test_meshes(tmp_path, "sphere")
+    assert len(objs) == 1 and objs[0].name == "ball"
+    assert np.ptp(objs[0].vertices_m[:, 2]) == pytest.approx(0.07, abs=1e-3)
+    (tmp_path / "empty.stl").write_bytes(b"")
+    with pytest.raises(ExperimentError, match="empty.stl"):
+        load_test_meshes(tmp_path, "sphere")
+    with pytest.raises(ExperimentError, match="no .obj/.stl/.ply"):
+        load_test_meshes(_empty_dir(tmp_path), "sphere")
+
+
+def _empty_dir(tmp_path: Path) -> Path:
+    d = tmp_path / "none"
+    d.mkdir()
+    return d
+
+
+def test_bad_options_are_clear_errors(tmp_path):
+    with pytest.raises(ExperimentError, match="unknown category 'cup'"):
+        run_experiment(ExperimentConfig(categories=("cup",), out=str(tmp_path)))
+    with pytest.raises(ExperimentError, match="exactly one --category"):
+        run_experiment(ExperimentConfig(categories=("sphere", "glass"), test_meshes=str(tmp_path), out=str(tmp_path)))
+
+
+def test_mugs_have_two_parts_within_their_constraints():
+    objs, clouds = generate_instances("mug", 6, 3, 1)
+    for o, c in zip(objs, clouds):
+        assert set(o.params["activations"]) == {"body", "handle"}
+        width, height = np.ptp(o.vertices_m[:, 0]), np.ptp(o.vertices_m[:, 2])
+        assert 0.08 <= width <= 0.15 and 0.07 <= height <= 0.13
+        assert width > o.params["diameter_m"] + 0.015  # the handle sticks out of the body
+        assert len(c) > 200
+    reach = [o.params["handle_reach_m"] for o in objs]
+    assert np.ptp(reach) > 1e-3  # the handle part varies on its own
+
+
+@pytest.mark.slow
+def test_quick_experiment_end_to_end_then_infer(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    out = tmp_path / "exp"
+    run = subprocess.run([sys.executable, "-m", "exograsp", "experiment", "--category", "sphere", "--quick",
+                          "--n-test", "2", "--out", str(out), "--json"], capture_output=True, text=True, env=env,
+                         timeout=900)
+    assert run.returncode == 0, run.stderr[-2000:]
+    summary = json.loads(run.stdout.strip().splitlines()[-1])
+    sphere = summary["categories"]["sphere"]
+    assert sphere["n"] == 2 and 0 <= sphere["success"] <= 2
+    assert sphere["success"] >= 1  # the learned grasp lifts novel spheres
+    assert set(summary["inference_s"]) == {"registration", "gp", "ik", "total"}
+    assert 0 < summary["inference_s"]["total"]["median"] < 10
+    results = json.loads((out / "results.json").read_text())
+    trials = results["categories"]["sphere"]["trials"]
+    assert all(t["outcomes"]["learned"]["failure"] in ("", "collided", "missed", "slipped", "perception")
+               for t in trials)
+    assert len(list((out / "recordings" / "sphere").glob("*.mcap"))) == 4  # one recorded session per object
+    report = (out / "report.md").read_text()
+    assert "Lift success" in report and "paper" in report and (out / "synergy_variance.png").stat().st_size > 1000
+    # exograsp infer on a view of a novel sphere with the saved model
+    from exograsp.experiment.train import observe
+    from sim_backend.depth_camera import DepthCamera
+    from sim_backend.objects import make_sphere
+
+    cloud = observe(make_sphere(0.045), DepthCamera(), (0.01, 0.02), 0.3, random_state=1)
+    np.save(tmp_path / "view.npy", cloud)
+    inf = subprocess.run([sys.executable, "-m", "exograsp", "infer", str(tmp_path / "view.npy"), "--model",
+                          str(out / "models" / "sphere"), "--json"], capture_output=True, text=True, env=env, timeout=300)
+    assert inf.returncode == 0, inf.stderr[-2000:]
+    plan = json.loads(inf.stdout.strip().splitlines()[-1])
+    assert len(plan["channel_targets_rad"]) == 9 and len(plan["wrist_pos_m"]) == 3
+    assert abs(plan["t_m"][0] - 0.01) < 0.02 and abs(plan["t_m"][1] - 0.02) < 0.02  # found where the sphere is
+    bad = subprocess.run([sys.executable, "-m", "exograsp", "infer", str(tmp_path / "view.npy"), "--model",
+                          str(tmp_path / "nope")], capture_output=True, text=True, env=env, timeout=300)
+    assert bad.returncode == 2 and "nope" in bad.stderr
