@@ -90,12 +90,17 @@ class GraspModel:
             s = np.asarray(s_override, float)
         t2 = time.perf_counter()
         s_final, info = (s.copy(), {"ik": "none"}) if ik is None else ik(self.synergy_space, s)
-        q = np.clip(self.synergy_space.inverse_transform(s_final), svh.CHANNEL_LOWER_RAD, svh.CHANNEL_UPPER_RAD)
+        q = self.channel_targets(s_final)
         t3 = time.perf_counter()
         wrist, quat = self.frame.wrist_pose(self.shape_space, reg.x, reg.R, reg.t)
         timings = {"registration": t1 - t0, "gp": t2 - t1, "ik": t3 - t2, "total": time.perf_counter() - t0}
         return GraspPlan(reg.x, reg.R, reg.t, reg.model_m, s, s_std, np.asarray(s_final, float), q, wrist, quat,
                          dict(info), timings)
+
+    def channel_targets(self, s) -> np.ndarray:
+        """Channel targets (9,) [rad] of synergies (l,): ``q̄ + L s`` clipped to the channel limits."""
+        q = self.synergy_space.inverse_transform(np.asarray(s, float))
+        return np.clip(q, svh.CHANNEL_LOWER_RAD, svh.CHANNEL_UPPER_RAD)
 
     def mean_synergies(self) -> np.ndarray:
         """The category's mean grasp: the mean of the training synergies (l,)."""

@@ -60,11 +60,11 @@ def evaluate_object(model, obj, camera, rng, ik=None, variants=VARIANTS, lift: L
     obj_pos = np.array([xy[0], xy[1], SCENE_TABLE_Z_M])
     targets = {"learned": plan.q_rad}
     if "learned_no_ik" in variants:
-        targets["learned_no_ik"] = _q(model, plan.s)
+        targets["learned_no_ik"] = model.channel_targets(plan.s)
     if "mean" in variants:
-        targets["mean"] = _q(model, model.mean_synergies())
+        targets["mean"] = model.channel_targets(model.mean_synergies())
     if "nearest" in variants:
-        targets["nearest"] = _q(model, model.nearest_synergies(plan.x))
+        targets["nearest"] = model.channel_targets(model.nearest_synergies(plan.x))
     trial = Trial(obj.name, _params(obj), pose, plan.x.tolist(), plan.timings_s, plan.ik_info)
     done: list[tuple[np.ndarray, dict]] = []
     for variant in variants:
@@ -83,13 +83,6 @@ def evaluate_object(model, obj, camera, rng, ik=None, variants=VARIANTS, lift: L
         trial.outcomes[variant] = res
         done.append((q, res))
     return trial
-
-
-def _q(model, s) -> np.ndarray:
-    from hardware import svh
-
-    return np.clip(model.synergy_space.inverse_transform(np.asarray(s, float)), svh.CHANNEL_LOWER_RAD,
-                   svh.CHANNEL_UPPER_RAD)
 
 
 def _outcome_dict(r, failure: str = "") -> dict:
