@@ -2,7 +2,7 @@
 
 For each training ``SimObject`` the virtual operator, worn in the simulated U-HEx, runs its
 program for the category in a lockstep session (exo node + passivity, teleop node with
-force feedback, sim hand node; ``teleop.lockstep.LockstepSession``) while the recorder
+force feedback, sim hand node; ``exograsp.lockstep.LockstepSession``) while the recorder
 writes every topic to an MCAP file; ``recordings.export.rows_of`` then takes one row per
 stable-grasp mark, exactly as ``exograsp export`` does. The wrist is placed by
 ``sim_scenario.WristApproach`` with the category's grasp offset; its grasp pose (object at
@@ -69,8 +69,8 @@ def _record(program, obj, category: str, path: Path, calibration_dir: Path, seed
     from recordings.export import ExportFilter, rows_of
     from recordings.reader import Recording
     from recordings.recorder import Recorder
-    from teleop.lockstep import LockstepSession
-    from teleop.session import SessionConfig
+    from exograsp.lockstep import LockstepSession
+    from exograsp.session import SessionConfig
 
     from exograsp.session_cli import _urdf_path
 
