@@ -35,6 +35,9 @@ def register(subparsers) -> None:
                         "this run's grasp demonstrations (default: auto = taxonomy, demos with --quick)")
     p.add_argument("--out", type=Path, default=Path("experiment"), help="output folder (default: experiment/)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line (last line of output)")
+    p.add_argument("--merge", action="append", type=Path, metavar="RUN_DIR",
+                   help="instead of running: merge finished runs (e.g. one per category, run in parallel) into "
+                        "one report in --out (repeatable)")
     p.set_defaults(func=_cmd_experiment)
 
     q = subparsers.add_parser(
@@ -61,7 +64,15 @@ def _cmd_experiment(args) -> int:
                            seed=args.seed, test_meshes=str(args.test_meshes or ""), quick=args.quick,
                            out=str(args.out), ik=args.ik, synergies=args.synergies)
     try:
-        results = run_experiment(cfg, progress=sys.stderr.isatty())
+        if args.merge:
+            from exograsp.experiment.report import merge_runs
+
+            missing = [str(d) for d in args.merge if not (d / "results.json").is_file()]
+            if missing:
+                raise ExperimentError(f"--merge: no results.json in {', '.join(missing)}; give finished run folders")
+            results = merge_runs(args.merge, args.out)
+        else:
+            results = run_experiment(cfg, progress=sys.stderr.isatty())
     except (ExperimentError, LearningError, SimError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

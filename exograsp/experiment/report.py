@@ -19,6 +19,21 @@ PAPER = {"synergy_2": 0.78, "synergy_3": 0.88, "glass_sim": "7/7", "sphere_real"
          "inference_s": (10.0, 0.8)}
 
 
+PAPER_SHAPES = {"sphere": "Paper: the spheres' one component is a global scale.",
+                "glass": "Paper: the glasses' components scale the diameter, the height or both.",
+                "mug": "Not in the paper (mugs are its example of objects with parts)."}
+
+
+def paired_margins(trials: list, a: str, b: str) -> dict:
+    """On the trials where variants ``a`` and ``b`` both held: how often ``a``'s lift margin
+    is higher / lower than ``b``'s and the median difference [N]."""
+    diffs = [t["outcomes"][a]["margin_n"] - t["outcomes"][b]["margin_n"] for t in trials
+             if t["outcomes"][a]["success"] and t["outcomes"][b]["success"]]
+    diffs = [d for d in diffs if np.isfinite(d)]
+    return {"both": len(diffs), "higher": sum(d > 0 for d in diffs), "lower": sum(d < 0 for d in diffs),
+            "median_diff_n": float(np.median(diffs)) if diffs else 0.0}
+
+
 def _plt():
     import matplotlib
 
@@ -121,6 +136,12 @@ def write_report(out: Path, results: dict, data: dict, models: dict, synergies) 
     for c, e in cats.items():
         lines.append(f"| {c} | " + " | ".join("—" if e[v]["margin_n_median"] is None else f"{e[v]['margin_n_median']:.1f}"
                                                for v in VARIANTS) + " |")
+    lines += ["", "Learned vs the category's mean grasp, paired on the same objects:", ""]
+    for c, e in cats.items():
+        cmp = paired_margins(e["trials"], "learned", "mean")
+        lines.append(f"- {c}: success {e['learned']['success']}/{e['n']} vs {e['mean']['success']}/{e['n']}; on the "
+                     f"{cmp['both']} objects both held, the learned grasp resisted more load on {cmp['higher']} and "
+                     f"less on {cmp['lower']} (median difference {cmp['median_diff_n']:+.1f} N).")
     lines += ["", "Failures of the learned grasp: "
               + "; ".join(f"{c}: {e['learned']['failures'] or 'none'}" for c, e in cats.items()), ""]
     lines += ["## Synergy space", "",
@@ -132,7 +153,7 @@ def write_report(out: Path, results: dict, data: dict, models: dict, synergies) 
         ev = ", ".join(f"{r:.0%}" for r in e["explained_variance_ratio"])
         rmse = ", ".join(f"{v:.3f}" for v in e["loo_rmse"])
         lines += [f"**{c}**: latent components explain {ev} of the deformation variance; GP leave-one-out RMSE per "
-                  f"synergy {rmse}. Paper: spheres' one component is a global scale; glasses' are diameter and height.",
+                  f"synergy {rmse}. {PAPER_SHAPES.get(c, '')}",
                   "", f"![{c} shape space](shape_space_{c}.png)", ""]
     inf = results["inference_s"]
     if inf:
@@ -159,3 +180,46 @@ def write_report(out: Path, results: dict, data: dict, models: dict, synergies) 
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def merge_runs(run_dirs, out) -> dict:
+    """One results.json and report.md in ``out`` from several runs' folders (e.g. one per
+    category run in parallel): their categories side by side, inference times over all
+    trials; the models and failure pictures are copied. Returns the merged results."""
+    import json
+    import shutil
+    from types import SimpleNamespace
+
+    from learning.grasp_inference import GraspModel
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    merged, data, models = None, {}, {}
+    for run in map(Path, run_dirs):
+        r = json.loads((run / "results.json").read_text())
+        if merged is None:
+            merged = {**r, "categories": {}, "wall_s": 0.0}
+            merged["config"] = {**r["config"], "categories": [], "out": str(out)}
+        for c, e in r["categories"].items():
+            for t in e["trials"]:
+                if t["image"]:
+                    dst = out / "failures" / Path(t["image"]).name
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(t["image"], dst)
+                    t["image"] = str(dst)
+            merged["categories"][c] = e
+            merged["config"]["categories"].append(c)
+            shutil.copytree(run / "models" / c, out / "models" / c, dirs_exist_ok=True)
+            models[c] = GraspModel.load(out / "models" / c)
+            data[c] = SimpleNamespace(space=models[c].shape_space)
+        merged["wall_s"] = max(merged["wall_s"], r["wall_s"])
+    times: dict[str, list] = {}
+    for e in merged["categories"].values():
+        for t in e["trials"]:
+            for k, v in t["timings_s"].items():
+                times.setdefault(k, []).append(v)
+    merged["inference_s"] = {k: {"median": float(np.median(v)), "mean": float(np.mean(v)), "max": float(np.max(v))}
+                             for k, v in times.items()}
+    (out / "results.json").write_text(json.dumps(merged, indent=1))
+    write_report(out, merged, data, models, next(iter(models.values())).synergy_space)
+    return merged
