@@ -89,11 +89,13 @@ class GraspFrame:
         offsets = wrist - np.stack([carried_anchor_m(space, x, anchor) for x in latents])
         return cls(tuple(anchor), tuple(offsets.mean(axis=0)), tuple(float(v) for v in quat_wxyz), standoff_m)
 
-    def wrist_pose(self, space, x, R=np.eye(3), t=np.zeros(3)) -> tuple[np.ndarray, np.ndarray]:
-        """Pre-grasp wrist (position (3,) [m], quaternion (4,) w x y z) in the view's frame."""
+    def wrist_pose(self, space, x, R=None, t=None) -> tuple[np.ndarray, np.ndarray]:
+        """Pre-grasp wrist (position (3,) [m], quaternion (4,) w x y z) in the view's frame for
+        the latent ``x`` and the object pose ``R`` (3, 3), ``t`` (3,) (default: identity)."""
         local = carried_anchor_m(space, x, self.anchor_m) + np.asarray(self.offset_m) + [0.0, 0.0, self.standoff_m]
-        R = np.asarray(R, float)
-        return R @ local + np.asarray(t, float), matrix_to_quat(R @ quat_to_matrix(self.quat_wxyz))
+        R = np.eye(3) if R is None else np.asarray(R, float)
+        t = np.zeros(3) if t is None else np.asarray(t, float)
+        return R @ local + t, matrix_to_quat(R @ quat_to_matrix(self.quat_wxyz))
 
     def save(self, path) -> Path:
         path = Path(path)

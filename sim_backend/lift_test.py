@@ -91,7 +91,6 @@ def lift_trial(obj, object_pos_m, object_yaw_rad: float, wrist_pos_m, wrist_quat
     "always" (a picture of the final scene, offscreen: MUJOCO_GL=egl or osmesa)."""
     from sim_backend.scene import SceneConfig
     from sim_backend.sim_hand import SimHand, SimHandConfig
-    from hardware.types import HandCommand
 
     c = config or LiftConfig()
     targets = np.asarray(targets_rad, dtype=float)
@@ -165,7 +164,7 @@ def _run(hand, probe: _Probe, c: LiftConfig, start, wrist, quat, pre, grasp) -> 
     z_rest = hand.object_pose()[0].copy()
 
     def steps(seconds):
-        return max(1, int(round(seconds / dt)))
+        return max(1, round(seconds / dt))
 
     def result(success, failure, move_in=0.0, margin=np.nan):
         lift = float(hand.object_pose()[0][2] - z_rest[2])

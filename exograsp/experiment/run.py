@@ -63,7 +63,7 @@ def resolve_ik(name: str):
     if name == "none":
         return None, "none"
     try:
-        from learning import synergy_ik  # noqa: F401  (built by the synergy-IK work)
+        from learning import synergy_ik  # built by the synergy-IK work
     except ImportError:
         if name == "synergy_ik":
             raise ExperimentError("--ik synergy_ik: learning.synergy_ik is not installed in this tree") from None
