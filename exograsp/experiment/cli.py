@@ -30,9 +30,14 @@ def register(subparsers) -> None:
     p.add_argument("--ik", choices=("auto", "none", "synergy_ik"), default="auto",
                    help="self-collision correction of the inferred synergies (default: auto = learning.synergy_ik "
                         "when installed)")
-    p.add_argument("--synergies", choices=("auto", "taxonomy", "demos"), default="auto",
-                   help="fit the synergy space on the operator's taxonomy session (the paper's 31 postures) or on "
-                        "this run's grasp demonstrations (default: auto = taxonomy, demos with --quick)")
+    p.add_argument("--synergies", default="auto", metavar="auto|taxonomy|demos|FILE.npz",
+                   help="fit the synergy space on the operator's taxonomy session (the paper's 31 postures), on "
+                        "this run's grasp demonstrations, or load a saved one (default: auto = taxonomy, demos "
+                        "with --quick)")
+    p.add_argument("--n-train", type=int, default=0,
+                   help="training objects per category (default: the paper's 9 spheres, 16 glasses; 12 mugs)")
+    p.add_argument("--ablation-n", type=int, default=0,
+                   help="run the mean/nearest/no-IK ablations on the first N test objects only (default: all)")
     p.add_argument("--out", type=Path, default=Path("experiment"), help="output folder (default: experiment/)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line (last line of output)")
     p.add_argument("--merge", action="append", type=Path, metavar="RUN_DIR",
@@ -62,7 +67,8 @@ def _cmd_experiment(args) -> int:
 
     cfg = ExperimentConfig(categories=tuple(args.category or ("sphere", "glass")), n_test=args.n_test,
                            seed=args.seed, test_meshes=str(args.test_meshes or ""), quick=args.quick,
-                           out=str(args.out), ik=args.ik, synergies=args.synergies)
+                           out=str(args.out), ik=args.ik, synergies=args.synergies,
+                           n_train=args.n_train, ablation_n=args.ablation_n)
     try:
         if args.merge:
             from exograsp.experiment.report import merge_runs
@@ -83,8 +89,8 @@ def _cmd_experiment(args) -> int:
         print(json.dumps(summary))
     else:
         for c, e in results["categories"].items():
-            print(f"{c}: learned {e['success']}/{e['n']}, mean grasp {e['mean']['success']}/{e['n']}, "
-                  f"nearest {e['nearest']['success']}/{e['n']}, failures {e['learned']['failures'] or 'none'}")
+            print(f"{c}: learned {e['success']}/{e['n']}, mean grasp {e['mean']['success']}/{e['mean']['n']}, "
+                  f"nearest {e['nearest']['success']}/{e['nearest']['n']}, failures {e['learned']['failures'] or 'none'}")
         tot = results["inference_s"].get("total")
         if tot:
             print(f"inference per object: median {tot['median']:.3f} s, max {tot['max']:.3f} s")

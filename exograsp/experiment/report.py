@@ -28,7 +28,7 @@ def paired_margins(trials: list, a: str, b: str) -> dict:
     """On the trials where variants ``a`` and ``b`` both held: how often ``a``'s lift margin
     is higher / lower than ``b``'s and the median difference [N]."""
     diffs = [t["outcomes"][a]["margin_n"] - t["outcomes"][b]["margin_n"] for t in trials
-             if t["outcomes"][a]["success"] and t["outcomes"][b]["success"]]
+             if b in t["outcomes"] and t["outcomes"][a]["success"] and t["outcomes"][b]["success"]]
     diffs = [d for d in diffs if np.isfinite(d)]
     return {"both": len(diffs), "higher": sum(d > 0 for d in diffs), "lower": sum(d < 0 for d in diffs),
             "median_diff_n": float(np.median(diffs)) if diffs else 0.0}
@@ -127,7 +127,7 @@ def write_report(out: Path, results: dict, data: dict, models: dict, synergies) 
     paper_for = {"glass": f"{PAPER['glass_sim']} sim, {PAPER['glass_real']} real", "sphere": f"{PAPER['sphere_real']} real",
                  "mug": "—"}
     for c, e in cats.items():
-        cells = [f"{e[v]['success']}/{e[v]['n']}" for v in VARIANTS]
+        cells = [f"{e[v]['success']}/{e[v]['n']}" if e[v]["n"] else "—" for v in VARIANTS]
         lines.append(f"| {c} | {e['n_train_objects']} / {e['n_demonstrations']} | " + " | ".join(cells)
                      + f" | {paper_for.get(c, '—')} |")
     lines += ["", "Lift margin (median extra downward load on the object held after a successful "
@@ -139,7 +139,9 @@ def write_report(out: Path, results: dict, data: dict, models: dict, synergies) 
     lines += ["", "Learned vs the category's mean grasp, paired on the same objects:", ""]
     for c, e in cats.items():
         cmp = paired_margins(e["trials"], "learned", "mean")
-        lines.append(f"- {c}: success {e['learned']['success']}/{e['n']} vs {e['mean']['success']}/{e['n']}; on the "
+        both = [t for t in e["trials"] if "mean" in t["outcomes"]]
+        k_l = sum(t["outcomes"]["learned"]["success"] for t in both)
+        lines.append(f"- {c}: success {k_l}/{len(both)} vs {e['mean']['success']}/{len(both)} on the same objects; on the "
                      f"{cmp['both']} objects both held, the learned grasp resisted more load on {cmp['higher']} and "
                      f"less on {cmp['lower']} (median difference {cmp['median_diff_n']:+.1f} N).")
     lines += ["", "Failures of the learned grasp: "
@@ -168,7 +170,8 @@ def write_report(out: Path, results: dict, data: dict, models: dict, synergies) 
         for t in e["trials"]:
             o = t["outcomes"]
             pose = f"{t['pose']['xy_m'][0]:+.3f}, {t['pose']['xy_m'][1]:+.3f}, {t['pose']['yaw_rad']:+.2f}"
-            cell = {v: "ok" if o[v]["success"] else o[v]["failure"] for v in ("learned", "mean", "nearest")}
+            cell = {v: ("ok" if o[v]["success"] else o[v]["failure"]) if v in o else "—"
+                    for v in ("learned", "mean", "nearest")}
             m = o["learned"]["margin_n"]
             lines.append(f"| {t['name']} | {pose} | {cell['learned']} | {cell['mean']} | {cell['nearest']} | "
                          f"{'' if not np.isfinite(m) else f'{m:.1f}'} |")

@@ -27,7 +27,10 @@ class ExperimentConfig:
     user's meshes, one category); quick; out folder; ik ("auto": the synergy IK when
     installed, "none"); synergies: what the synergy space is fitted on ("taxonomy": the
     operator's taxonomy session, the paper's 26 Feix grasps + 5 open configurations;
-    "demos": this run's grasp demonstrations; "auto": taxonomy, or demos when quick)."""
+    "demos": this run's grasp demonstrations; "auto": taxonomy, or demos when quick; or the
+    path of a saved ``SynergySpace`` .npz); n_train: training objects per category (0: the
+    paper's sizes); ablation_n: run the ablation variants on the first this many test
+    objects only (0: all), the learned grasp on every one."""
 
     categories: tuple[str, ...] = ("sphere", "glass")
     n_test: int = 7
@@ -37,6 +40,8 @@ class ExperimentConfig:
     out: str = "experiment"
     ik: str = "auto"
     synergies: str = "auto"
+    n_train: int = 0
+    ablation_n: int = 0
 
 
 class Progress:
@@ -121,7 +126,7 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     ik, ik_name = resolve_ik(cfg.ik)
     tests = {c: test_objects(c, cfg) for c in cfg.categories}
-    n_train = {c: N_TRAIN_QUICK if cfg.quick else N_TRAIN[c] for c in cfg.categories}
+    n_train = {c: cfg.n_train or (N_TRAIN_QUICK if cfg.quick else N_TRAIN[c]) for c in cfg.categories}
     bar = Progress(sum(n_train.values()) + sum(len(t) for t in tests.values()), progress)
     camera = DepthCamera()
     t_start = time.perf_counter()
@@ -138,8 +143,10 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
             trials[c] = []
             for i, obj in enumerate(tests[c]):
                 bar.set(f"{c}: lifting {obj.name}")
+                variants = evaluate.VARIANTS if not cfg.ablation_n or i < cfg.ablation_n else ("learned",)
                 trials[c].append(evaluate.evaluate_object(models[c], obj, camera, rng, ik=ik, lift=lift,
-                                                          image_dir=out / "failures", view_seed=10_000 + i))
+                                                          variants=variants, image_dir=out / "failures",
+                                                          view_seed=10_000 + i))
                 bar.step()
     finally:
         bar.close()
@@ -158,13 +165,18 @@ def _synergy_space(cfg: ExperimentConfig, data: dict, out: Path):
     from exograsp.experiment.demos import demonstrate_taxonomy
 
     which = cfg.synergies if cfg.synergies != "auto" else ("demos" if cfg.quick else "taxonomy")
+    if which.endswith(".npz"):
+        from learning.synergies import SynergySpace
+
+        space = SynergySpace.load(which)
+        return space, f"the synergy space in {which} ({space.n_samples_} postures)"
     if which == "taxonomy":
         demos = demonstrate_taxonomy(out / "recordings", out / "calibration", cfg.seed)
         postures = np.stack([d.channel_q_rad for d in demos])
         return train.fit_synergy_space(postures), (f"the {len(postures)} postures of the operator's taxonomy session "
                                                    "(26 Feix grasps + 5 open configurations, teleoperated in lockstep)")
     if which != "demos":
-        raise ExperimentError(f"synergies must be taxonomy, demos or auto, got {cfg.synergies!r}")
+        raise ExperimentError(f"synergies must be taxonomy, demos, auto or a .npz file, got {cfg.synergies!r}")
     postures = np.stack([d.channel_q_rad for cd in data.values() for d in cd.demos])
     return train.fit_synergy_space(postures), (f"the {len(postures)} grasp demonstrations of this run "
                                                f"({', '.join(cfg.categories)})")
@@ -179,7 +191,7 @@ def summarise(cfg, data, models, synergies, trials, ik_name, synergy_source, wal
     for c, ts in trials.items():
         entry = {"n": len(ts), "n_train_objects": len(data[c].objects), "n_demonstrations": len(data[c].demos)}
         for v in VARIANTS:
-            outs = [t.outcomes[v] for t in ts]
+            outs = [t.outcomes[v] for t in ts if v in t.outcomes]
             margins = [o["margin_n"] for o in outs if o["success"] and np.isfinite(o["margin_n"])]
             fails = {}
             for o in outs:
