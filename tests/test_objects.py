@@ -108,9 +108,10 @@ def test_glass_is_hollow_a_ball_falls_inside():
 def test_make_object_by_name_and_unknown_name():
     assert make_object("glass", height_m=0.1).params["height_m"] == 0.1
     assert make_object("sphere", radius_m=0.02).params["radius_m"] == 0.02
-    with pytest.raises(SimError, match="sphere, glass"):
+    assert make_object("mug", handle_reach_m=0.025).params["handle_reach_m"] == 0.025
+    with pytest.raises(SimError, match="sphere, glass, mug"):
         make_object("teapot")
-    assert OBJECT_NAMES == ("sphere", "glass")
+    assert OBJECT_NAMES == ("sphere", "glass", "mug")
 
 
 @pytest.mark.parametrize("kwargs", [{"wall_m": 0.05}, {"height_m": -0.1}, {"bottom_m": 0.2}, {"mass_kg": 0.0}])
