@@ -1,6 +1,5 @@
-"""The exo node's port extras: the passivity controller on the actuator ports with its
-PASSIVITY stream (``PassivityPort``, an ``ExoNode.port_controller``), and the forwarding
-of a virtual operator's session events to EVENTS (``OperatorEvents``)."""
+"""The exo node's port controller: the passivity controller on the actuator ports with
+its PASSIVITY stream (``PassivityPort``, an ``ExoNode.port_controller``)."""
 
 from __future__ import annotations
 
@@ -8,7 +7,7 @@ import numpy as np
 
 from hardware import uhex
 from hardware.clock import Clock
-from teleop.bus import codec, topics
+from teleop.bus import topics
 from teleop.nodes.node import JointStatePublisher, every_n_cycles
 from teleop.passivity import PassivityConfig, PassivityController
 
@@ -68,26 +67,3 @@ class PassivityPort:
 
 
 # --------------------------------------------------------------------------- operator events
-class OperatorEvents:
-    """Forwards the virtual operator's session events (``pop_events()``) to EVENTS, with
-    ``stamp_s`` on the node's clock and ``source: "operator"``."""
-
-    def __init__(self, operator, bus, clock: Clock) -> None:
-        self.operator, self.clock = operator, clock
-        self._pub = bus.publisher(topics.EVENTS)
-        self.published: list[dict] = []
-
-    @classmethod
-    def for_driver(cls, driver, bus, clock: Clock) -> "OperatorEvents | None":
-        operator = getattr(driver, "operator", None)
-        if operator is None or not hasattr(operator, "pop_events"):
-            return None
-        return cls(operator, bus, clock)
-
-    def poll(self) -> None:
-        for event in self.operator.pop_events():
-            event = {"stamp_s": round(self.clock.now_s(), 6), "source": "operator", **event}
-            self.published.append(event)
-            self._pub.put(codec.json_payload(event, default=float))
-
-
