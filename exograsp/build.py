@@ -88,19 +88,32 @@ class Built:
             self.operator_events.close()
 
 
-def build_nodes(spec: SessionSpec, bus, clock, only=NODE_NAMES, calibration: Calibration | None = None) -> Built:
+@dataclass(frozen=True)
+class SceneOverride:
+    """What a session spec cannot name: ``obj`` a ``SimObject`` on the table (None: the
+    spec's), ``offset_hand_m`` its grasp offset (None: the spec object's), ``operator`` a
+    ``VirtualOperator`` (None: the spec's program)."""
+
+    obj: object = None
+    offset_hand_m: tuple | None = None
+    operator: object = None
+
+
+def build_nodes(spec: SessionSpec, bus, clock, only=NODE_NAMES, calibration: Calibration | None = None,
+                scene=None) -> Built:
     """The nodes ``only`` of ``spec`` on ``bus`` and ``clock`` (see the module docstring).
     ``calibration``: the operator's ranges (default: read from the operator's file; the
-    nominal ranges, with a warning, when there is none)."""
+    nominal ranges, with a warning, when there is none). ``scene``: a ``SceneOverride``
+    (another object and operator than the spec can name, e.g. generated instances)."""
     unknown = [n for n in only if n not in NODE_NAMES]
     if unknown:
         raise SpecError(f"no node named {unknown[0]!r}; nodes: {', '.join(NODE_NAMES)}")
     built = Built()
     try:
         if "exo" in only:
-            _build_exo(spec, bus, clock, built)
+            _build_exo(spec, bus, clock, built, scene)
         if "hand" in only:
-            _build_hand(spec, bus, clock, built)
+            _build_hand(spec, bus, clock, built, scene)
         if "teleop" in only:
             built.nodes["teleop"] = _build_teleop(spec, bus, clock, calibration)
     except BaseException:
@@ -125,13 +138,14 @@ def _driver(kind: str, spec: SessionSpec, clock, **extra):
         raise SpecError(f"{kind} driver {s.driver!r}: {type(exc).__name__}: {exc}") from exc
 
 
-def _build_exo(spec: SessionSpec, bus, clock, built: Built) -> None:
+def _build_exo(spec: SessionSpec, bus, clock, built: Built, scene=None) -> None:
     e, p = spec.exo, spec.teleop.passivity
     extra = {}
     if e.driver == "sim":
         if e.options.program:
             raise SpecError("exo.options.program: the session's program is scenario.program; leave this empty")
-        extra["operator"] = sim_scenario.seeded_operator(spec.scenario.program, spec.session.seed)
+        extra["operator"] = (scene.operator if scene is not None and scene.operator is not None
+                             else sim_scenario.seeded_operator(spec.scenario.program, spec.session.seed))
     driver = _driver("exo", spec, clock, **extra)
     every = every_n_cycles(e.rate_hz, p.publish_hz, "teleop.passivity.publish_hz")
     built.port = PassivityPort(PassivityController(1.0 / e.rate_hz, uhex.N_ACTUATORS, p.law_config()), bus, clock, every)
@@ -141,11 +155,13 @@ def _build_exo(spec: SessionSpec, bus, clock, built: Built) -> None:
         built.extras.append(built.operator_events.poll)
 
 
-def _build_hand(spec: SessionSpec, bus, clock, built: Built) -> None:
+def _build_hand(spec: SessionSpec, bus, clock, built: Built, scene=None) -> None:
     h = spec.hand
     if h.driver == "sim":
         try:
-            approach = sim_scenario.WristApproach.for_object(spec.scenario.object, clock, spec.scenario.approach_s)
+            own = {} if scene is None else {"obj": scene.obj, "offset_hand_m": scene.offset_hand_m}
+            approach = sim_scenario.WristApproach.for_object(spec.scenario.object, clock, spec.scenario.approach_s,
+                                                             **own)
         except SimError as exc:  # e.g. a mesh file that cannot be read
             raise SpecError(f"scenario.object: {exc}") from None
         spec = replace(spec, hand=replace(h, options=approach.hand_config(h.options)))

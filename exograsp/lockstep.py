@@ -68,7 +68,8 @@ class LockstepSession:
     (default: the virtual operator's routine for a sim exo)."""
 
     def __init__(self, spec: SessionSpec, *, recorder_factory: Callable | None = None,
-                 calibration: Calibration | None = None, trace: bool = True, calibrate: Callable | None = None) -> None:
+                 calibration: Calibration | None = None, trace: bool = True, calibrate: Callable | None = None,
+                 scene=None) -> None:
         self.calibrated_now = False
         if calibration is None:
             calibrate = calibrate or (sim_scenario.virtual_calibration if spec.exo.driver == "sim" else None)
@@ -78,7 +79,7 @@ class LockstepSession:
         self.recorder = None
         if recorder_factory is not None:  # first subscriber: it sees every message
             self.recorder = recorder_factory(self.bus, self.clock, session_metadata(spec, calibration))
-        self.built = build_nodes(spec, self.bus, self.clock, calibration=calibration)
+        self.built = build_nodes(spec, self.bus, self.clock, calibration=calibration, scene=scene)
         self.exo, self.hand, self.teleop = (self.built.nodes[n] for n in ("exo", "hand", "teleop"))
         self.port = self.built.port
         self.events: list[dict] = []

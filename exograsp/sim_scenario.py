@@ -122,11 +122,16 @@ class WristApproach:
         self.done = False
 
     @classmethod
-    def for_object(cls, spec, clock, duration_s: float, start_s: float | None = None) -> "WristApproach":
-        """The approach onto the object of ``spec`` (an ``ObjectSpec``) with its grasp offset."""
-        obj = make_object(spec.name, **spec.params())
-        return cls(obj, clock, start_s=start_s, duration_s=duration_s,
-                   offset_hand_m=GRASP_OFFSET_FOR_OBJECT.get(spec.name, (0.0, 0.0, 0.0)))
+    def for_object(cls, spec, clock, duration_s: float, start_s: float | None = None, obj=None,
+                   offset_hand_m=None) -> "WristApproach":
+        """The approach onto the object of ``spec`` (an ``ObjectSpec``) with its grasp offset;
+        ``obj`` (a ``SimObject``, e.g. a generated instance) replaces the spec's object and
+        ``offset_hand_m`` its offset."""
+        if obj is None:
+            obj = make_object(spec.name, **spec.params())
+        if offset_hand_m is None:
+            offset_hand_m = GRASP_OFFSET_FOR_OBJECT.get(spec.name, (0.0, 0.0, 0.0))
+        return cls(obj, clock, start_s=start_s, duration_s=duration_s, offset_hand_m=offset_hand_m)
 
     def hand_config(self, base=None):
         """``base`` (a ``SimHandConfig``, default one) whose scene starts the wrist above

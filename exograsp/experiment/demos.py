@@ -52,50 +52,55 @@ def demonstrate(obj, category: str, out_dir: Path, calibration_dir: Path, seed: 
     step = program.steps[0]
     per_try = step.approach_s + step.timeout_s + step.hold_s + step.release_s + step.rest_s
     duration_s = approach_s + 0.3 + repetitions * (1 + step.max_redos) * per_try
-
-    def hand_factory(clock):
-        a = sim_scenario.WristApproach(obj, clock, start_s=0.0, duration_s=approach_s,
-                                       offset_hand_m=OFFSET_FOR_CATEGORY[category])
-        return a.make_driver(obj), a
-
-    wrist = sim_scenario.WristApproach(obj, None, offset_hand_m=OFFSET_FOR_CATEGORY[category]).grasp_pos_m
-    return _record(program, obj, category, out_dir / f"{obj.name}.mcap", calibration_dir, seed, duration_s,
-                   hand_factory, wrist, approach_s)
+    return _session(program, obj, category, out_dir / f"{obj.name}.mcap", calibration_dir, seed, duration_s,
+                    OFFSET_FOR_CATEGORY[category], approach_s)
 
 
-def _record(program, obj, category: str, path: Path, calibration_dir: Path, seed: int, duration_s: float,
-            hand_factory, wrist_pos_m, approach_s: float = 0.5) -> list[Demonstration]:
-    """Run ``program`` in a recorded lockstep session until it ends; export its stable grasps."""
+def demonstrate_taxonomy(out_dir: Path, calibration_dir: Path, seed: int = 0) -> list[Demonstration]:
+    """The paper's synergy session: the operator's ``taxonomy`` program (26 feasible Feix
+    grasps and 5 open configurations, in free air: the scene's only object, a 1 cm ball,
+    lies 30 cm below the hand) teleoperated in lockstep and recorded to
+    ``out_dir/taxonomy.mcap``; returns its exported postures."""
+    from sim_backend.objects import make_sphere
+    from sim_backend.postures.loader import load_program
+
+    program = replace(load_program("taxonomy"), seed=load_program("taxonomy").seed + int(seed))
+    duration_s = 1.0 + sum(s.approach_s + s.close_s + s.timeout_s / 2 + s.hold_s + s.release_s + s.rest_s
+                           for s in program.steps)
+    ball = replace(make_sphere(0.005, 0.01), name="taxonomy_free_air")
+    return _session(program, ball, "taxonomy", out_dir / "taxonomy.mcap", calibration_dir, seed, duration_s,
+                    (0.0, 0.3, 0.0), 0.5)
+
+
+def _session(program, obj, category: str, path: Path, calibration_dir: Path, seed: int, duration_s: float,
+             offset_hand_m, approach_s: float) -> list[Demonstration]:
+    """Run ``program`` on ``obj`` in a recorded lockstep session until the program ends; the
+    stable grasps as ``exograsp export`` takes them."""
     from recordings.export import ExportFilter, rows_of
     from recordings.reader import Recording
     from recordings.recorder import Recorder
+    from sim_backend.svh_model import urdf_path
+    from sim_backend.virtual_operator import VirtualOperator
+
+    from exograsp.build import SceneOverride
     from exograsp.lockstep import LockstepSession
-    from exograsp.session import SessionConfig
+    from exograsp.spec_io import load_spec
 
-    from exograsp.session_cli import _urdf_path
-
-    name = obj.name if obj is not None else "none"
-    config = sim_scenario.resolve(SessionConfig(duration_s=duration_s, seed=seed, object_name=name,
-                                                program=program.name, calibration_dir=str(calibration_dir),
-                                                approach_s=approach_s))
+    spec = load_spec(values={"session.duration_s": duration_s, "session.seed": int(seed),
+                             "operator.calibration_dir": str(calibration_dir), "scenario.approach_s": approach_s})
+    offset = tuple(float(v) for v in offset_hand_m)
+    scene = SceneOverride(obj=obj, offset_hand_m=offset, operator=VirtualOperator(program))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.unlink(missing_ok=True)
 
-    def exo_factory(clock):
-        from sim_backend.sim_exo import SimExo
-        from sim_backend.virtual_operator import VirtualOperator
-
-        return SimExo(operator=VirtualOperator(program), clock=clock)
-
     def recorder(bus, clock, metadata):
-        params = json.dumps(obj.params, default=str) if obj is not None else "{}"
-        metadata = dict(metadata, object={"name": name, "category": category, "params": params})
-        return Recorder(bus, path, metadata, clock, urdf=_urdf_path())
+        metadata = dict(metadata, object={"name": obj.name, "category": category,
+                                          "params": json.dumps(obj.params, default=str)},
+                        session=dict(metadata.get("session", {}), program=program.name))
+        return Recorder(bus, path, metadata, clock, urdf=urdf_path())
 
-    session = LockstepSession(config, recorder_factory=recorder, hand_factory=hand_factory,
-                              exo_factory=exo_factory, calibrate=sim_scenario.virtual_calibration, trace=False)
-    with session:
-        operator = session.exo_driver.operator
+    with LockstepSession(spec, recorder_factory=recorder, trace=False, scene=scene) as session:
+        operator = scene.operator
 
         def stop_when_done(k: int) -> None:
             if operator.done:
@@ -107,26 +112,9 @@ def _record(program, obj, category: str, path: Path, calibration_dir: Path, seed
             pass
     with Recording(path) as rec:
         rows, _ = rows_of(rec, ExportFilter(outcome="success"))
-    return [Demonstration(name, np.asarray(r["channel_q_rad"]), np.asarray(r["channel_current_a"]),
-                          np.asarray(wrist_pos_m, float).copy(), path, r["label"]) for r in rows]
-
-
-def demonstrate_taxonomy(out_dir: Path, calibration_dir: Path, seed: int = 0) -> list[Demonstration]:
-    """The paper's synergy session: the operator's ``taxonomy`` program (26 feasible Feix
-    grasps and 5 open configurations, in free air) teleoperated in lockstep and recorded to
-    ``out_dir/taxonomy.mcap``; returns its exported postures."""
-    from sim_backend.postures.loader import load_program
-
-    program = load_program("taxonomy")
-    per = sum(s.approach_s + s.close_s + s.timeout_s / 2 + s.hold_s + s.release_s + s.rest_s for s in program.steps)
-
-    def hand_factory(clock):
-        from sim_backend.sim_hand import SimHand
-
-        return SimHand(clock=clock), None
-
-    return _record(program, None, "taxonomy", out_dir / "taxonomy.mcap", calibration_dir, seed, per, hand_factory,
-                   np.full(3, np.nan))
+    wrist = sim_scenario.WristApproach(obj, None, offset_hand_m=offset).grasp_pos_m
+    return [Demonstration(obj.name, np.asarray(r["channel_q_rad"]), np.asarray(r["channel_current_a"]),
+                          wrist.copy(), path, r["label"]) for r in rows]
 
 
 class _Done(Exception):
