@@ -62,6 +62,7 @@ def test_mugs_have_two_parts_within_their_constraints():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1500)  # about a minute on a quiet 2-core machine; far longer when it is shared
 def test_quick_experiment_end_to_end_then_infer(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     out = tmp_path / "exp"
