@@ -240,8 +240,9 @@ def render_scene(hand, size=(240, 320)) -> np.ndarray:
     renderer = mujoco.Renderer(m, int(size[0]), int(size[1]))
     try:
         cam = mujoco.MjvCamera()
-        cam.lookat[:] = d.xpos[hand._obj_body] if hand._obj_body is not None else d.xpos[hand._root]
-        cam.distance, cam.azimuth, cam.elevation = 0.45, 135.0, -20.0
+        target = d.xpos[hand._obj_body] if hand._obj_body is not None else d.xpos[hand._root]
+        cam.lookat[:] = 0.5 * (target + d.xpos[hand._root])  # object and hand both in view
+        cam.distance, cam.azimuth, cam.elevation = 0.6, 135.0, -20.0
         renderer.update_scene(d, camera=cam)
         return renderer.render().copy()
     finally:

@@ -124,6 +124,7 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
         raise ExperimentError(f"--n-test must be >= 1, got {cfg.n_test}")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    (out / "trials.jsonl").unlink(missing_ok=True)
     ik, ik_name = resolve_ik(cfg.ik)
     tests = {c: test_objects(c, cfg) for c in cfg.categories}
     n_train = {c: cfg.n_train or (N_TRAIN_QUICK if cfg.quick else N_TRAIN[c]) for c in cfg.categories}
@@ -144,9 +145,11 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
             for i, obj in enumerate(tests[c]):
                 bar.set(f"{c}: lifting {obj.name}")
                 variants = evaluate.VARIANTS if not cfg.ablation_n or i < cfg.ablation_n else ("learned",)
-                trials[c].append(evaluate.evaluate_object(models[c], obj, camera, rng, ik=ik, lift=lift,
-                                                          variants=variants, image_dir=out / "failures",
-                                                          view_seed=10_000 + i))
+                trial = evaluate.evaluate_object(models[c], obj, camera, rng, ik=ik, lift=lift, variants=variants,
+                                                 image_dir=out / "failures", view_seed=10_000 + i)
+                trials[c].append(trial)
+                with open(out / "trials.jsonl", "a") as f:  # progress on disk, one line per object
+                    f.write(json.dumps({"category": c, **asdict(trial)}, default=_json) + "\n")
                 bar.step()
     finally:
         bar.close()
