@@ -53,6 +53,8 @@ def main() -> None:
     for c in cats:
         model = GraspModel.load(models_dir / c)
         objects = generate_instances(c, args.n, args.seed, 1)[0]
+        warm = observe(objects[0], camera, (0.0, 0.0), 0.0, random_state=99)
+        model.infer(warm, table_z_m=0.0, ik=ik)  # loads the collision model once (not timed)
         times: dict[str, list[float]] = {}
         for i, obj in enumerate(objects):
             cloud = observe(obj, camera, rng.uniform(-0.05, 0.05, 2), rng.uniform(-np.pi, np.pi), random_state=i)

@@ -11,8 +11,9 @@ grasp frame, inference settings) and saves to / loads from one folder (``MODEL_D
 
     shape_space.npz  synergies.npz  grasp_learner.npz  grasp_frame.json  model.json
 
-The IK stage is a callable ``ik(synergy_space, s) -> (s_corrected, info dict)``; without one
-the synergies go through unchanged (``info["ik"] = "none"``).
+The IK stage is a callable ``ik(synergy_space, s) -> (s_corrected, info dict)``;
+:class:`SelfCollisionIK` is the paper's (``learning.synergy_ik``: only when ``q̄ + L s``
+self-collides). Without one the synergies go through unchanged (``info["ik"] = "none"``).
 """
 
 from __future__ import annotations
@@ -64,6 +65,33 @@ class GraspPlan:
                 "channel_names": list(svh.CHANNEL_NAMES), "wrist_pos_m": self.wrist_pos_m.tolist(),
                 "wrist_quat_wxyz": self.wrist_quat_wxyz.tolist(), "ik": self.ik_info,
                 "timings_s": self.timings_s}
+
+
+class SelfCollisionIK:
+    """The IK stage: the synergies unchanged when their posture keeps every checked link pair
+    ``margin_m`` apart, else ``SynergyIK.solve`` (nearest collision-free synergies). ``info``:
+    ``corrected``, ``min_distance_m`` before, and when corrected ``converged`` (``failed`` if
+    not), ``min_distance_m_after``, ``restarts``. One solver per synergy space, kept."""
+
+    def __init__(self, config=None):
+        self.config = config
+        self._solvers: dict[int, object] = {}
+
+    def __call__(self, space, s) -> tuple[np.ndarray, dict]:
+        from learning.synergy_ik import IKConfig, SynergyIK
+
+        ik = self._solvers.get(id(space))
+        if ik is None:
+            ik = self._solvers[id(space)] = SynergyIK(space, self.config or IKConfig())
+        s = np.asarray(s, float)
+        d0 = float(ik.collision.distances(space.inverse_transform(s)).min())
+        if d0 >= ik.config.margin_m:
+            return s.copy(), {"ik": "synergy_ik", "corrected": False, "min_distance_m": d0}
+        res = ik.solve(s)
+        info = {"ik": "synergy_ik", "corrected": True, "min_distance_m": d0, "converged": bool(res.converged),
+                "failed": not res.converged, "min_distance_m_after": float(res.min_distance_m),
+                "restarts": int(res.restarts)}
+        return np.asarray(res.s, float), info
 
 
 @dataclass

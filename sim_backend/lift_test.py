@@ -9,9 +9,10 @@ One trial, in lockstep at ``period_s`` per cycle with the SVH's position-current
 3. move in until contact: it keeps descending at ``move_in_speed_m_s`` until the hand pushes
    on the object with more than ``contact_force_n``, then ``press_m`` further (at most
    ``max_move_in_m`` in all);
-4. close: the channel targets ramp from 0 to the grasp (``targets_rad`` + ``squeeze_rad`` on the
-   flexion channels: the cascade then presses with its current limit where the fingers meet
-   the object) over ``close_s``, then ``settle_s``;
+4. close: the channel targets move from 0 to the grasp (``targets_rad`` + ``squeeze_rad`` on
+   the flexion channels: the cascade then presses with its current limit where the fingers
+   meet the object) along ``plan_close``'s samples (a linear ramp over ``close_s`` without
+   one), then ``settle_s``;
 5. lift the wrist 10 cm (``lift_m``) in ``lift_s``; hold ``hold_s`` (10 s).
 
 Success: after the hold, the object is still ``≥ lift_m / 2`` above its rest height and
@@ -33,7 +34,7 @@ import numpy as np
 from hardware import svh
 from sim_backend.errors import SimError
 
-FAILURES = ("collided", "missed", "slipped")
+FAILURES = ("collided", "missed", "slipped")  # the experiment adds "ik_failed" and "perception"
 #: Channels that flex (close onto the object); the others (opposition, spread) shape the hand.
 FLEXION_CHANNELS = np.array([0, 2, 3, 4, 5, 6, 7])
 
@@ -84,11 +85,14 @@ def yaw_quat_wxyz(yaw_rad: float) -> np.ndarray:
 
 
 def lift_trial(obj, object_pos_m, object_yaw_rad: float, wrist_pos_m, wrist_quat_wxyz, targets_rad,
-               config: LiftConfig | None = None, render: str = "never", image_size=(240, 320)) -> LiftResult:
+               config: LiftConfig | None = None, render: str = "never", image_size=(240, 320),
+               plan_close=None) -> LiftResult:
     """Run one trial of ``obj`` (a ``SimObject``); ``wrist_*`` is the pre-grasp wrist pose in
     the world, ``targets_rad`` (9,) the grasp's channel angles. ``object_pos_m`` (3,): the
     object's bottom centre (its z is the table top). ``render``: "never", "failure" or
-    "always" (a picture of the final scene, offscreen: MUJOCO_GL=egl or osmesa)."""
+    "always" (a picture of the final scene, offscreen: MUJOCO_GL=egl or osmesa).
+    ``plan_close(q_from (9,), q_to (9,), period_s) -> (n, 9)``: the closing motion's command
+    samples, one per period (e.g. a ruckig plan); default a linear ramp over ``close_s``."""
     from sim_backend.scene import SceneConfig
     from sim_backend.sim_hand import SimHand, SimHandConfig
 
@@ -111,7 +115,7 @@ def lift_trial(obj, object_pos_m, object_yaw_rad: float, wrist_pos_m, wrist_quat
                         svh.CHANNEL_LOWER_RAD, svh.CHANNEL_UPPER_RAD)
         pre = np.zeros(svh.N_CHANNELS)
         probe = _Probe(hand)
-        result = _run(hand, probe, c, start, wrist, quat, pre, grasp)
+        result = _run(hand, probe, c, start, wrist, quat, pre, grasp, plan_close)
         if render == "always" or (render == "failure" and not result.success):
             result.image = render_scene(hand, image_size)
         return result
@@ -157,7 +161,7 @@ class _Probe:
         return R.T @ (d.xpos[h._obj_body] - d.xpos[h._root])
 
 
-def _run(hand, probe: _Probe, c: LiftConfig, start, wrist, quat, pre, grasp) -> LiftResult:
+def _run(hand, probe: _Probe, c: LiftConfig, start, wrist, quat, pre, grasp, plan_close=None) -> LiftResult:
     from hardware.types import HandCommand
 
     dt = c.period_s
@@ -191,9 +195,13 @@ def _run(hand, probe: _Probe, c: LiftConfig, start, wrist, quat, pre, grasp) -> 
         hand.advance(dt)
     if np.linalg.norm(hand.object_pose()[0] - z_rest) > c.slip_m:
         return result(False, "collided", move_in)
-    n = steps(c.close_s)
-    for k in range(1, n + 1):
-        hand.write(HandCommand(pre + (grasp - pre) * k / n))
+    if plan_close is None:
+        n = steps(c.close_s)
+        closing = [pre + (grasp - pre) * k / n for k in range(1, n + 1)]
+    else:
+        closing = plan_close(pre, grasp, dt)
+    for q in closing:
+        hand.write(HandCommand(np.asarray(q, float)))
         hand.advance(dt)
     for k in range(steps(c.settle_s)):
         hand.advance(dt)

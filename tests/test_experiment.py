@@ -78,8 +78,9 @@ def test_quick_experiment_end_to_end_then_infer(tmp_path):
     assert 0 < summary["inference_s"]["total"]["median"] < 10
     results = json.loads((out / "results.json").read_text())
     trials = results["categories"]["sphere"]["trials"]
-    assert all(t["outcomes"]["learned"]["failure"] in ("", "collided", "missed", "slipped", "perception")
+    assert all(t["outcomes"]["learned"]["failure"] in ("", "collided", "missed", "slipped", "perception", "ik_failed")
                for t in trials)
+    assert results["ik"].startswith("learning.synergy_ik") and all(t["ik"].get("ik") == "synergy_ik" for t in trials)
     assert len(list((out / "recordings" / "sphere").glob("*.mcap"))) == 4  # one recorded session per object
     report = (out / "report.md").read_text()
     assert "Lift success" in report and "paper" in report and (out / "synergy_variance.png").stat().st_size > 1000

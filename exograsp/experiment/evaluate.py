@@ -3,9 +3,10 @@
 Each test object stands at a random table pose (xy uniform in ±``xy_range_m``, yaw uniform),
 is seen once by the virtual depth camera (noise, dropout) and segmented; the model infers
 the grasp from that view alone (``GraspModel.infer``); the MuJoCo lift test
-(``sim_backend.lift_test``) executes it. Variants, on the same view and pose:
+(``sim_backend.lift_test``) executes it. Variants, on the same view and pose (the hand closes along ruckig's plan, ``learning.execution``):
 
-- ``learned``: the GPs' synergies, IK-corrected when an IK is given;
+- ``learned``: the GPs' synergies, IK-corrected when an IK is given (``ik_failed`` when the
+  IK finds no collision-free grasp);
 - ``learned_no_ik``: the GPs' synergies as they are (the same trial as ``learned`` when no
   IK is given or it changed nothing);
 - ``mean``: the category's mean training grasp; ``nearest``: the grasp of the training
@@ -73,8 +74,12 @@ def evaluate_object(model, obj, camera, rng, ik=None, variants=VARIANTS, lift: L
         if same is not None:  # the same grasp: the same deterministic trial
             trial.outcomes[variant] = dict(same)
             continue
+        if variant == "learned" and plan.ik_info.get("failed"):  # no collision-free grasp near the GPs' one
+            trial.outcomes[variant] = _outcome_dict(None, "ik_failed")
+            continue
         render = "failure" if variant == "learned" and image_dir is not None else "never"
-        r = lift_trial(obj, obj_pos, yaw, wrist, plan.wrist_quat_wxyz, q, lift, render=render)
+        r = lift_trial(obj, obj_pos, yaw, wrist, plan.wrist_quat_wxyz, q, lift, render=render,
+                       plan_close=ruckig_closing)
         res = _outcome_dict(r)
         res["q_rad"] = np.round(q, 4).tolist()
         if r.image is not None:
@@ -83,6 +88,14 @@ def evaluate_object(model, obj, camera, rng, ik=None, variants=VARIANTS, lift: L
         trial.outcomes[variant] = res
         done.append((q, res))
     return trial
+
+
+def ruckig_closing(q_from, q_to, period_s: float) -> list:
+    """The closing motion as the hand node executes a learned grasp: ruckig's jerk-limited
+    plan (``learning.execution.plan_motion``) sampled every physics-command period."""
+    from learning.execution import plan_motion
+
+    return list(plan_motion(q_from, q_to, period_s=period_s).q_rad)
 
 
 def _outcome_dict(r, failure: str = "") -> dict:

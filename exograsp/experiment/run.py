@@ -64,16 +64,15 @@ class Progress:
 
 
 def resolve_ik(name: str):
-    """The IK stage for ``GraspModel.infer`` (``learning.synergy_ik`` when installed) and its name."""
+    """The IK stage for ``GraspModel.infer`` and its name: ``learning.synergy_ik`` through
+    ``SelfCollisionIK`` ("auto", "synergy_ik") or none ("none")."""
     if name == "none":
         return None, "none"
-    try:
-        from learning import synergy_ik  # built by the synergy-IK work
-    except ImportError:
-        if name == "synergy_ik":
-            raise ExperimentError("--ik synergy_ik: learning.synergy_ik is not installed in this tree") from None
-        return None, "none (learning.synergy_ik not available)"
-    return synergy_ik.correct_synergies, "learning.synergy_ik"
+    if name not in ("auto", "synergy_ik"):
+        raise ExperimentError(f"ik must be auto, synergy_ik or none, got {name!r}")
+    from learning.grasp_inference import SelfCollisionIK
+
+    return SelfCollisionIK(), "learning.synergy_ik (self-collision QP, corrects only colliding grasps)"
 
 
 def test_objects(category: str, cfg: ExperimentConfig) -> list:
