@@ -4,7 +4,9 @@ For each category, ``--n`` novel objects (the test stream) are each seen once by
 depth camera at a random table pose and segmented; ``GraspModel.infer`` then runs on the view
 (the view's rendering and segmentation are not timed: they stand for the sensor). Prints the
 median / mean / max seconds of each stage; the target is a median total <= 0.5 s per object
-(the paper: 10 +- 0.8 s). Models come from ``--models DIR`` (an experiment's ``OUT/models``);
+(the paper: 10 +- 0.8 s). ``total_cpu`` is the process's CPU time for the whole
+inference (BLAS single-threaded): on a machine shared with other work it stays what the
+inference costs while the wall-clock stages grow with the load. Models come from ``--models DIR`` (an experiment's ``OUT/models``);
 without it, ``exograsp experiment --quick`` builds them in a temporary folder first.
 
 Usage: ``.venv/bin/python benchmarks/grasp_inference.py [--n 20] [--models OUT/models]
@@ -17,6 +19,7 @@ import argparse
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -58,7 +61,9 @@ def main() -> None:
         times: dict[str, list[float]] = {}
         for i, obj in enumerate(objects):
             cloud = observe(obj, camera, rng.uniform(-0.05, 0.05, 2), rng.uniform(-np.pi, np.pi), random_state=i)
+            cpu0 = time.process_time()
             plan = model.infer(cloud, table_z_m=0.0, ik=ik)
+            plan.timings_s["total_cpu"] = time.process_time() - cpu0  # CPU seconds: what load cannot inflate
             for k, v in plan.timings_s.items():
                 times.setdefault(k, []).append(v)
                 all_times.setdefault(k, []).append(v)
