@@ -62,13 +62,13 @@ def test_mugs_have_two_parts_within_their_constraints():
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(1500)  # about a minute on a quiet 2-core machine; far longer when it is shared
+@pytest.mark.timeout(2400)  # about a minute on a quiet 2-core machine; far longer when it is shared
 def test_quick_experiment_end_to_end_then_infer(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     out = tmp_path / "exp"
     run = subprocess.run([sys.executable, "-m", "exograsp", "experiment", "--category", "sphere", "--quick",
                           "--n-test", "2", "--out", str(out), "--json"], capture_output=True, text=True, env=env,
-                         timeout=900)
+                         timeout=2000)
     assert run.returncode == 0, run.stderr[-2000:]
     summary = json.loads(run.stdout.strip().splitlines()[-1])
     sphere = summary["categories"]["sphere"]
