@@ -26,6 +26,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "learning.synergy_cli",
     "exograsp.demos_cli",
     "exograsp.bench",
+    "exograsp.experiment.cli",
 )
 
 
