@@ -5,9 +5,9 @@
     exograsp node teleop --set 'teleop.force_reflection.gain=[0.0, 0.3, 0.3, 0.3, 0.3]'
 
 The node is built from the session spec by ``exograsp.build.build_nodes(only=NAME)``, the
-same builder lockstep uses. It then reports READY on the bus (with the configs it built)
-and starts its loop when acknowledged on exograsp/session/control (by 'exograsp session',
-or by any tool: {"ack": ["hand"]}). SIGINT or SIGTERM stops the loop; the node then
+same builder lockstep uses. It reports READY on the bus (with the configs it built) until
+acknowledged on exograsp/session/control ({"ack": ["hand"]}); with --wait-ack (how
+'exograsp session' starts its nodes) its loop starts only then. SIGINT or SIGTERM stops the loop; the node then
 zeroes/holds its device, disconnects the driver, closes the bus, prints its final counters
 as one JSON line and exits 0 (2 with a one-line error for a bad spec or driver).
 """
@@ -52,17 +52,20 @@ def register(subparsers) -> None:
         add_spec_arguments(sp, "--spec")
         sp.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (default: run until SIGINT/SIGTERM)")
+        sp.add_argument("--wait-ack", action="store_true",
+                        help="start the loop only once acknowledged on exograsp/session/control "
+                             "('exograsp session' starts its nodes so, after its recorder hears them)")
         g = sp.add_argument_group("bus (shorthands for --set bus.connect/bus.listen)")
         g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                        help="connect to a peer or router, e.g. tcp/192.168.1.10:7447 (repeatable)")
         g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                        help="listen for peers, e.g. tcp/0.0.0.0:7447 (repeatable)")
         g = sp.add_argument_group("shorthands (each is one --set)")
-        g.add_argument("--rate-hz", type=float, default=None, help=f"{name}.rate_hz")
+        g.add_argument("--rate-hz", type=float, default=None, metavar="HZ", help=f"{name}.rate_hz")
         if name != "teleop":
             g.add_argument("--driver", default=None, metavar="NAME",
                            help=f"{name}.driver, a registered driver name: {', '.join(_driver_names(name))}")
-            g.add_argument("--publish-hz", type=float, default=None, help=f"{name}.publish_hz (states)")
+            g.add_argument("--publish-hz", type=float, default=None, metavar="HZ", help=f"{name}.publish_hz (states)")
         if name == "hand":
             g.add_argument("--object", default=None, metavar="NAME",
                            help="scenario.object.name (sim driver): sphere, glass or a mesh path")
@@ -112,13 +115,13 @@ def run_node(args) -> int:
     name = args.node_kind
     try:
         spec = load_spec(args.spec, [*node_sets(args), *bus_sets(args), *args.sets])
-        return _serve(name, spec, args.duration)
+        return _serve(name, spec, args.duration, args.wait_ack)
     except (TeleopError, HardwareError, ValueError, ImportError) as exc:
         print(f"exograsp node {name}: error: {exc}", file=sys.stderr)
         return 2
 
 
-def _serve(name: str, spec, duration_s: float | None) -> int:
+def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False) -> int:
     from exograsp.build import build_nodes
     from hardware.clock import WallClock
     from teleop.bus import ZenohBus
@@ -141,8 +144,8 @@ def _serve(name: str, spec, duration_s: float | None) -> int:
             configs = built.configs()[name]
             announcer = Announcer(bus, name, lambda: {"configs": configs})
             log.info("node %s: %s", name, configs["node"])
-            try:  # the session acknowledges once every recorder hears us: then the loop starts
-                while not (announcer.acked.wait(0.1) or stop.is_set()):
+            try:  # the session acknowledges once its recorder hears us: then the loop starts
+                while wait_ack and not (announcer.acked.wait(0.1) or stop.is_set()):
                     pass
                 print(json.dumps({"node": name, "event": "ready"}), flush=True)
                 stats = run_realtime([node], stop, duration_s=duration_s, clock=clock, on_cycle=built.on_cycle)
