@@ -74,13 +74,14 @@ def test_killing_the_exo_node_holds_the_hand_and_zeroes_the_feedback(tmp_path, c
         cmd = rec.joint_states(topics.HAND_COMMANDS)
         fb = rec.joint_states(topics.FEEDBACK)
         motor = rec.joint_states(topics.EXO_MOTOR_COMMANDS)
-    t_after = (t_stale + 0.05) * 1e9
-    after = cmd.log_time_ns > t_after
+    # by the teleop node's own stamps (the recorder's receive times lag on a loaded machine)
+    t_after = t_stale + 0.05
+    after = cmd.stamp_s > t_after
     assert after.sum() > 50
     held = cmd.position[after]
     np.testing.assert_allclose(held, np.broadcast_to(held[0], held.shape))
-    assert np.all(fb.effort[fb.log_time_ns > t_after] == 0.0)
-    assert np.all(motor.effort[motor.log_time_ns > t_after] == 0.0)
+    assert np.all(fb.effort[fb.stamp_s > t_after] == 0.0)
+    assert np.all(motor.effort[motor.stamp_s > t_after] == 0.0)
     ran = (fb.log_time_ns < t_kill * 1e9) & (fb.log_time_ns > (t_kill - 1.0) * 1e9)
     assert np.abs(fb.effort[ran]).max() > 0.0  # there was feedback to lose
 
