@@ -22,6 +22,7 @@ from exograsp.spec_io import driver_options_class, spec_to_dict
 from hardware import uhex
 from hardware.uhex_kinematics import UHexKinematics
 from sim_backend.errors import SimError
+from sim_backend.objects import make_object
 from teleop.calibration import Calibration
 from teleop.nodes import ExoNode, ExoNodeConfig, HandNode, HandNodeConfig
 from teleop.nodes.node import Node, every_n_cycles
@@ -143,7 +144,13 @@ def _build_exo(spec: SessionSpec, bus, clock, built: Built) -> None:
 
 def _build_hand(spec: SessionSpec, bus, clock, built: Built) -> None:
     h = spec.hand
-    if h.driver == "sim":
+    if h.driver == "sim" and not spec.scenario.wrist_approach:
+        try:
+            obj = make_object(spec.scenario.object.name, **spec.scenario.object.params())
+        except SimError as exc:
+            raise SpecError(f"scenario.object: {exc}") from None
+        driver = _driver("hand", spec, clock, obj=obj)
+    elif h.driver == "sim":
         try:
             approach = sim_scenario.WristApproach.for_object(spec.scenario.object, clock, spec.scenario.approach_s)
         except SimError as exc:  # e.g. a mesh file that cannot be read

@@ -142,10 +142,13 @@ class ObjectSpec:
 @dataclass(frozen=True)
 class ScenarioSpec:
     """``[scenario]``: ``program`` of the virtual operator ("": the object's, filled in by
-    the loader for a sim exo); ``approach_s``: the simulated wrist's descent onto the
-    object from the hand node's first cycle (0.5 s); ``object``: ``ObjectSpec``."""
+    the loader for a sim exo); ``wrist_approach``: the simulated wrist starts above the
+    object and descends onto its grasp pose in ``approach_s`` (0.5 s) from the hand node's
+    first cycle (True; False: the wrist stays at ``hand.options.scene.wrist_pos_m``);
+    ``object``: ``ObjectSpec``."""
 
     program: str = ""
+    wrist_approach: bool = True
     approach_s: float = 0.5
     object: ObjectSpec = field(default_factory=ObjectSpec)
 

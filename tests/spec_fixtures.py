@@ -6,13 +6,11 @@ from exograsp.spec_io import load_spec, spec_to_dict
 
 #: Keys left at their defaults, and why: the session gives every child its own bus
 #: endpoints; the sim driver's program is ``scenario.program``; the file options need files;
-#: the simulated wrist's start pose is the approach's (above the object); only the sim
-#: drivers exist yet.
+#: only the sim drivers exist yet.
 UNCHANGED = {
     "hand.driver", "exo.driver",
     "bus.connect", "bus.listen", "bus.mode", "bus.multicast_scouting",
     "exo.options.program", "exo.options.kinematics_toml", "exo.options.operator_toml",
-    "hand.options.scene.wrist_pos_m", "hand.options.scene.wrist_quat_wxyz",
 }
 
 #: Values that must keep a relation (rates that divide each other, unit quaternions, ...).
@@ -26,7 +24,7 @@ SPECIAL = {
     "exo.rate_hz": 500.0, "exo.publish_hz": 250.0,
     "hand.options.physics_dt_s": 0.0005, "exo.options.physics_dt_s": 0.0005,
     "exo.options.actuator_limit_nm": [0.35] * 5,
-    "hand.options.scene.object_xy_m": [0.005, -0.005],
+    "hand.options.scene.object_xy_m": [0.005, -0.005], "hand.options.scene.wrist_quat_wxyz": [0.0, 1.0, 0.0, 0.0],
     "hand.options.scene.weld_solimp": [0.9, 0.99, 0.001, 0.5, 2.0],
     "teleop.rate_hz": 50.0, "teleop.status_rate_hz": 5.0, "teleop.feedback_delay_s": 0.02,
     "teleop.passivity.publish_hz": 50.0, "teleop.passivity.observer": "sampled",

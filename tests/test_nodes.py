@@ -419,7 +419,9 @@ def _wait(pred, timeout_s=20.0):
 @pytest.mark.slow
 def test_sim_hand_node_process_publishes_obeys_and_survives_bad_commands():
     endpoint = _free_endpoint()
-    hand = _start_node("hand", "--driver", "sim", "--object", "sphere", "--listen", endpoint)
+    # the wrist where the scene puts it, not lowered onto the sphere (the fingers move freely)
+    hand = _start_node("hand", "--driver", "sim", "--object", "sphere", "--set", "scenario.wrist_approach=false",
+                       "--listen", endpoint)
     listener = _Listener([endpoint])
     try:
         assert _wait(lambda: len(listener.of(topics.HAND_CHANNEL_STATES)) > 10)
