@@ -18,6 +18,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "exograsp.node_cli",
     "exograsp.spec_cli",
     "exograsp.session_cli",
+    "exograsp.emulate_cli",
     "recordings.cli",
     "sim_backend.cli",
     "learning.cli",
