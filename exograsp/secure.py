@@ -38,6 +38,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import sys
 from pathlib import Path
 
 from teleop.bus import topics
@@ -195,7 +196,6 @@ def register(subparsers) -> None:
 
 
 def _init(args) -> int:
-    import sys
 
     try:
         paths = init(args.dir, args.listen, args.connect, force=args.force)

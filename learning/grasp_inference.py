@@ -32,6 +32,7 @@ from learning.grasp_learner import GraspLearner
 from learning.shape_inference import InferenceConfig, infer_shape
 from learning.shape_space import ShapeSpace
 from learning.synergies import SynergySpace
+from learning.synergy_ik import IKConfig, SynergyIK
 
 FORMAT = "exograsp.grasp_model/1"
 STAGES = ("registration", "gp", "ik", "total")
@@ -78,7 +79,6 @@ class SelfCollisionIK:
         self._solvers: dict[int, object] = {}
 
     def __call__(self, space, s) -> tuple[np.ndarray, dict]:
-        from learning.synergy_ik import IKConfig, SynergyIK
 
         ik = self._solvers.get(id(space))
         if ik is None:

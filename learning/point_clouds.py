@@ -18,6 +18,8 @@ import numpy as np
 
 from hardware import config as hardware_config
 from learning.errors import PointCloudError
+from sim_backend.errors import SimError
+from sim_backend.mesh_files import check_file
 
 log = logging.getLogger(__name__)
 
@@ -155,9 +157,6 @@ def read_point_cloud(path, max_points: int | None = MAX_POINTS) -> np.ndarray:
     points must be finite, and more than ``max_points`` are subsampled (``limit_points``).
     ``PointCloudError`` naming the file otherwise."""
     import open3d as o3d
-
-    from sim_backend.errors import SimError
-    from sim_backend.mesh_files import check_file
 
     path = Path(path)
     if not path.is_file():

@@ -32,7 +32,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from hardware import svh
+from hardware.types import HandCommand
 from sim_backend.errors import SimError
+from sim_backend.scene import SceneConfig
+from sim_backend.sim_hand import SimHand, SimHandConfig
 
 FAILURES = ("collided", "missed", "slipped")  # the experiment adds "ik_failed" and "perception"
 #: Channels that flex (close onto the object); the others (opposition, spread) shape the hand.
@@ -93,8 +96,6 @@ def lift_trial(obj, object_pos_m, object_yaw_rad: float, wrist_pos_m, wrist_quat
     "always" (a picture of the final scene, offscreen: MUJOCO_GL=egl or osmesa).
     ``plan_close(q_from (9,), q_to (9,), period_s) -> (n, 9)``: the closing motion's command
     samples, one per period (e.g. a ruckig plan); default a linear ramp over ``close_s``."""
-    from sim_backend.scene import SceneConfig
-    from sim_backend.sim_hand import SimHand, SimHandConfig
 
     c = config or LiftConfig()
     targets = np.asarray(targets_rad, dtype=float)
@@ -162,7 +163,6 @@ class _Probe:
 
 
 def _run(hand, probe: _Probe, c: LiftConfig, start, wrist, quat, pre, grasp, plan_close=None) -> LiftResult:
-    from hardware.types import HandCommand
 
     dt = c.period_s
     z_rest = hand.object_pose()[0].copy()

@@ -14,7 +14,8 @@ PACKAGES = ("hardware", "sim_backend", "teleop", "recordings", "learning", "exog
 #: Imported where used anywhere: heavy optional dependencies, and POSIX-only modules.
 HEAVY = {"zenoh", "mujoco", "open3d", "rerun", "pinocchio", "coal", "coacd", "pyarrow", "termios", "tty"}
 #: (file, module) imported inside a function elsewhere, and why.
-ALLOW_LIST = {("sim_backend/__init__.py", "importlib"): "the package's lazy attribute loader"}
+ALLOW_LIST = {("sim_backend/__init__.py", "importlib"): "the package's lazy attribute loader",
+              ("recordings/labels.py", "sim_backend"): "the Feix names come from the posture files, read only when a label is checked"}
 
 
 def _is_cli(path: str) -> bool:

@@ -18,6 +18,16 @@ from pathlib import Path
 import numpy as np
 
 from exograsp import sim_scenario
+from exograsp.build import SceneOverride
+from exograsp.lockstep import LockstepSession
+from exograsp.spec_io import load_spec
+from recordings.export import ExportFilter, rows_of
+from recordings.reader import Recording
+from recordings.recorder import Recorder
+from sim_backend.objects import make_sphere
+from sim_backend.postures.loader import load_program
+from sim_backend.svh_model import urdf_path
+from sim_backend.virtual_operator import VirtualOperator
 
 #: The operator's program per category (``sim_backend/postures/programs``).
 PROGRAM_FOR_CATEGORY = {"sphere": "power_sphere", "glass": "glass_wrap", "mug": "mug_wrap"}
@@ -44,7 +54,6 @@ def demonstrate(obj, category: str, out_dir: Path, calibration_dir: Path, seed: 
                 repetitions: int = 1, approach_s: float = 0.5) -> list[Demonstration]:
     """Teleoperate grasps of ``obj`` (a ``SimObject``) in lockstep, record them to
     ``out_dir/<obj.name>.mcap`` and return the exported stable grasps (possibly none)."""
-    from sim_backend.postures.loader import load_program
 
     program = load_program(PROGRAM_FOR_CATEGORY[category])
     program = replace(program, seed=program.seed + int(seed),
@@ -61,8 +70,6 @@ def demonstrate_taxonomy(out_dir: Path, calibration_dir: Path, seed: int = 0) ->
     grasps and 5 open configurations, in free air: the scene's only object, a 1 cm ball,
     lies 30 cm below the hand) teleoperated in lockstep and recorded to
     ``out_dir/taxonomy.mcap``; returns its exported postures."""
-    from sim_backend.objects import make_sphere
-    from sim_backend.postures.loader import load_program
 
     program = replace(load_program("taxonomy"), seed=load_program("taxonomy").seed + int(seed))
     duration_s = 1.0 + sum(s.approach_s + s.close_s + s.timeout_s / 2 + s.hold_s + s.release_s + s.rest_s
@@ -76,15 +83,6 @@ def _session(program, obj, category: str, path: Path, calibration_dir: Path, see
              offset_hand_m, approach_s: float) -> list[Demonstration]:
     """Run ``program`` on ``obj`` in a recorded lockstep session until the program ends; the
     stable grasps as ``exograsp export`` takes them."""
-    from recordings.export import ExportFilter, rows_of
-    from recordings.reader import Recording
-    from recordings.recorder import Recorder
-    from sim_backend.svh_model import urdf_path
-    from sim_backend.virtual_operator import VirtualOperator
-
-    from exograsp.build import SceneOverride
-    from exograsp.lockstep import LockstepSession
-    from exograsp.spec_io import load_spec
 
     spec = load_spec(values={"session.duration_s": duration_s, "session.seed": int(seed),
                              "operator.calibration_dir": str(calibration_dir), "scenario.approach_s": approach_s})

@@ -18,9 +18,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 
 from exograsp.experiment.train import SCENE_TABLE_Z_M, observe
+from learning.errors import LearningError
+from learning.execution import plan_motion
+from sim_backend.errors import SimError
 from sim_backend.lift_test import LiftConfig, lift_trial
 
 VARIANTS = ("learned", "learned_no_ik", "mean", "nearest")
@@ -43,8 +48,6 @@ class Trial:
 def evaluate_object(model, obj, camera, rng, ik=None, variants=VARIANTS, lift: LiftConfig | None = None,
                     image_dir: Path | None = None, xy_range_m: float = 0.05, view_seed: int = 0) -> Trial:
     """Infer and lift-test one novel object (see the module docstring)."""
-    from learning.errors import LearningError
-    from sim_backend.errors import SimError
 
     xy = rng.uniform(-xy_range_m, xy_range_m, 2)
     yaw = float(rng.uniform(-np.pi, np.pi))
@@ -93,7 +96,6 @@ def evaluate_object(model, obj, camera, rng, ik=None, variants=VARIANTS, lift: L
 def ruckig_closing(q_from, q_to, period_s: float) -> list:
     """The closing motion as the hand node executes a learned grasp: ruckig's jerk-limited
     plan (``learning.execution.plan_motion``) sampled every physics-command period."""
-    from learning.execution import plan_motion
 
     return list(plan_motion(q_from, q_to, period_s=period_s).q_rad)
 
@@ -111,10 +113,8 @@ def _params(obj) -> dict:
 
 
 def _save_png(image: np.ndarray, path: Path) -> Path:
-    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     plt.imsave(path, image)
     return path

@@ -8,11 +8,17 @@ stage, vs the paper's 10 ± 0.8 s), ``failures/<object>.png`` (MuJoCo pictures o
 
 from __future__ import annotations
 
+import json
+import shutil
 from pathlib import Path
+from types import SimpleNamespace
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 
 from exograsp.experiment.evaluate import VARIANTS
+from learning.grasp_inference import GraspModel
 
 #: The paper's numbers (Sec. IV and VII).
 PAPER = {"synergy_2": 0.78, "synergy_3": 0.88, "glass_sim": "7/7", "sphere_real": "3/4", "glass_real": "8/8",
@@ -35,10 +41,8 @@ def paired_margins(trials: list, a: str, b: str) -> dict:
 
 
 def _plt():
-    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     return plt
 
@@ -189,11 +193,6 @@ def merge_runs(run_dirs, out) -> dict:
     """One results.json and report.md in ``out`` from several runs' folders (e.g. one per
     category run in parallel): their categories side by side, inference times over all
     trials; the models and failure pictures are copied. Returns the merged results."""
-    import json
-    import shutil
-    from types import SimpleNamespace
-
-    from learning.grasp_inference import GraspModel
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

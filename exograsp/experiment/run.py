@@ -8,13 +8,26 @@ training objects per category, shorter CPD runs and a 2 s hold, so a test runs i
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from exograsp.experiment import evaluate, train
+from exograsp.experiment.demos import demonstrate_taxonomy
 from exograsp.experiment.errors import ExperimentError
+from exograsp.experiment.evaluate import VARIANTS
+from exograsp.experiment.report import write_report
+from learning.categories import generate_instances
+from learning.grasp_inference import SelfCollisionIK
+from learning.synergies import SynergySpace
+from sim_backend.depth_camera import DepthCamera
+from sim_backend.errors import SimError
+from sim_backend.lift_test import LiftConfig
+from sim_backend.objects import MESH_SUFFIXES, load_mesh_object
 
 CATEGORIES = ("sphere", "glass", "mug")
 N_TRAIN = {"sphere": 9, "glass": 16, "mug": 12}
@@ -48,7 +61,6 @@ class Progress:
     """One tqdm bar over the experiment's units of work (training objects and test objects)."""
 
     def __init__(self, total: int, enabled: bool):
-        from tqdm import tqdm
 
         self.enabled = enabled
         self.bar = tqdm(total=total, desc="experiment", unit="object", disable=not enabled)
@@ -70,7 +82,6 @@ def resolve_ik(name: str):
         return None, "none"
     if name not in ("auto", "synergy_ik"):
         raise ExperimentError(f"ik must be auto, synergy_ik or none, got {name!r}")
-    from learning.grasp_inference import SelfCollisionIK
 
     return SelfCollisionIK(), "learning.synergy_ik (self-collision QP, corrects only colliding grasps)"
 
@@ -79,16 +90,12 @@ def test_objects(category: str, cfg: ExperimentConfig) -> list:
     """The novel objects: generated from the test stream, or the user's meshes."""
     if cfg.test_meshes:
         return load_test_meshes(cfg.test_meshes, category)
-    from learning.categories import generate_instances
-
 
     return generate_instances(category, cfg.n_test, cfg.seed, 1)[0]
 
 
 def load_test_meshes(folder, category: str) -> list:
     """SimObjects from every .obj/.stl/.ply in ``folder`` (metres, z up, on z = 0)."""
-    from sim_backend.errors import SimError
-    from sim_backend.objects import MESH_SUFFIXES, load_mesh_object
 
     folder = Path(folder)
     if not folder.is_dir():
@@ -107,12 +114,8 @@ def load_test_meshes(folder, category: str) -> list:
 
 def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
     """Run everything; returns the results (also written to ``OUT/results.json``)."""
-    import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from exograsp.experiment import evaluate, train
-    from sim_backend.depth_camera import DepthCamera
-    from sim_backend.lift_test import LiftConfig
 
     for c in cfg.categories:
         if c not in CATEGORIES:
@@ -155,7 +158,6 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
     results = summarise(cfg, data, models, synergies, trials, ik_name, source, time.perf_counter() - t_start)
     results["hold_s"] = lift.hold_s
     (out / "results.json").write_text(json.dumps(results, indent=1, default=_json))
-    from exograsp.experiment.report import write_report
 
     write_report(out, results, data, models, synergies)
     return results
@@ -163,12 +165,9 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
 
 def _synergy_space(cfg: ExperimentConfig, data: dict, out: Path):
     """(SynergySpace, a sentence saying what it was fitted on)."""
-    from exograsp.experiment import train
-    from exograsp.experiment.demos import demonstrate_taxonomy
 
     which = cfg.synergies if cfg.synergies != "auto" else ("demos" if cfg.quick else "taxonomy")
     if which.endswith(".npz"):
-        from learning.synergies import SynergySpace
 
         space = SynergySpace.load(which)
         return space, f"the synergy space in {which} ({space.n_samples_} postures)"
@@ -186,7 +185,6 @@ def _synergy_space(cfg: ExperimentConfig, data: dict, out: Path):
 
 def summarise(cfg, data, models, synergies, trials, ik_name, synergy_source, wall_s) -> dict:
     """The results: per category success counts per variant, failures, margins, timings."""
-    from exograsp.experiment.evaluate import VARIANTS
 
     cats = {}
     times: dict[str, list] = {}

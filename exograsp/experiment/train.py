@@ -19,12 +19,16 @@ from pathlib import Path
 import numpy as np
 
 from exograsp.experiment.demos import Demonstration, demonstrate
+from exograsp.experiment.errors import ExperimentError
+from learning.categories import canonical_model, generate_instances
 from learning.grasp_frame import GraspFrame
 from learning.grasp_inference import GraspModel
 from learning.grasp_learner import GraspLearner
+from learning.perception import observed_cloud
 from learning.shape_inference import InferenceConfig, infer_shape
 from learning.shape_space import ShapeSpace, ShapeSpaceConfig
 from learning.synergies import SynergySpace
+from sim_backend.scene import palm_down_quat_wxyz
 
 #: Latent dimensions of each category's shape space.
 LATENT_DIM = {"sphere": 1, "glass": 2, "mug": 2}
@@ -46,7 +50,6 @@ class CategoryData:
 
 def observe(obj, camera, xy_m=(0.0, 0.0), yaw_rad: float = 0.0, random_state=0) -> np.ndarray:
     """One noisy partial view of ``obj`` standing on the camera's table (z = 0), segmented: (N, 3)."""
-    from learning.perception import observed_cloud
 
     frame = camera.render(obj, object_xy_m=xy_m, yaw_rad=yaw_rad, random_state=random_state)
     return observed_cloud(frame, random_state=random_state)
@@ -54,7 +57,6 @@ def observe(obj, camera, xy_m=(0.0, 0.0), yaw_rad: float = 0.0, random_state=0) 
 
 def build_shape_space(category: str, n_train: int, seed: int, quick: bool, progress: bool):
     """(training objects, fitted ShapeSpace) of a category."""
-    from learning.categories import canonical_model, generate_instances
 
     objects, clouds = generate_instances(category, n_train, seed, 0)
     _, canonical = canonical_model(category)
@@ -81,7 +83,6 @@ def collect(category: str, n_train: int, seed: int, out: Path, quick: bool, came
             clouds.append(cloud)
         progress.step()
     if len(demos) < 2:
-        from exograsp.experiment.errors import ExperimentError
 
         raise ExperimentError(f"{category}: only {len(demos)} of {len(objects)} training objects gave a stable grasp; "
                               "a grasp learner needs at least 2")
@@ -100,7 +101,6 @@ def grasp_model(data: CategoryData, synergies: SynergySpace, seed: int, synergy_
     S = synergies.transform(Q)
     learner = GraspLearner(random_state=seed).fit(data.latents, S)
     wrist_local = np.stack([d.wrist_pos_m - [0.0, 0.0, SCENE_TABLE_Z_M] for d in data.demos])
-    from sim_backend.scene import palm_down_quat_wxyz
 
     frame = GraspFrame.from_demonstrations(data.space, data.latents, wrist_local, palm_down_quat_wxyz())
     meta = {"n_demonstrations": len(data.demos), "n_training_objects": len(data.objects),
