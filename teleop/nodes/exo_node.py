@@ -33,6 +33,7 @@ import numpy as np
 from hardware import uhex
 from hardware.clock import Clock
 from hardware.driver import DriverState, ExoDriver
+from hardware.errors import HardwareError
 from hardware.types import ExoCommand
 
 from teleop.bus import codec, topics
@@ -108,6 +109,14 @@ class ExoNode(DeviceNode):
         self.clipped += int(applied.any_clipped or bool(np.any(np.abs(tau_nm) > self.guard.torque)))
         self.last_torque_nm = applied.values
 
+    def _safe_state(self, now_s: float) -> None:
+        """Zero torque, if the device still takes a command (its own timeout zeroes it otherwise)."""
+        self.last_torque_nm = np.zeros(uhex.N_ACTUATORS)
+        try:
+            self.driver.write(ExoCommand(motor_torque_nm=self.last_torque_nm, stamp_s=now_s))
+        except HardwareError:
+            pass
+
     def _publish(self, s) -> None:
         self.joints.put(s.stamp_s, s.joint_position_rad, s.joint_velocity_rad_s)
         self.motors.put(s.stamp_s, s.motor_position_rad, s.motor_velocity_rad_s, s.motor_torque_nm)
@@ -122,6 +131,7 @@ class ExoNode(DeviceNode):
             "torques_clipped": self.clipped,
             "port_errors": self.port_errors.total,
             "stale_cycles": self.stale_cycles,
+            "read_errors": self.read_errors.total,
             "estops": self.guard.estop.stops,
             "estop_latched": int(self.guard.estop.latched),
             "safety_rejected": self.safety.rejects.total,

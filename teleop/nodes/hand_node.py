@@ -140,6 +140,7 @@ class HandNode(DeviceNode):
             "commands_rejected": self.inbox.rejects.total,
             "commands_shed": self.inbox.budget.shed,
             "stale_cycles": self.stale_cycles,
+            "read_errors": self.read_errors.total,
             "estops": self.guard.estop.stops,
             "estop_latched": int(self.guard.estop.latched),
             "safety_rejected": self.safety.rejects.total,

@@ -14,6 +14,7 @@ import numpy as np
 
 from hardware.clock import Clock
 from hardware.driver import Driver, DriverState, SimulatedDevice
+from hardware.errors import HardwareError
 
 from teleop.bus import codec, topics
 from teleop.bus import LocalBus, ZenohBus
@@ -48,6 +49,11 @@ class DeviceNode(Node):
         self._command(state, now_s)                      (apply the newest command or the safe one)
         driver.advance(period_s)                         (simulated devices only)
 
+    A ``HardwareError`` from the driver (a device that stopped answering or vanished) never
+    ends the loop: it is counted in ``read_errors`` (logged, rate-limited), the node puts the
+    device in its safe state (``_safe_state``: exo torque zero; the hand holds its target)
+    and tries again next cycle, so a device that comes back is used again.
+
     Subclasses set ``inbox`` (a ``JointCommandInbox``) and implement ``_publish`` and
     ``_command``; ``config`` needs ``rate_hz`` and ``publish_hz``."""
 
@@ -59,14 +65,21 @@ class DeviceNode(Node):
         self.cycles = 0
         self.stale_cycles = 0
         self.last_state = None
+        self.read_errors = codec.RejectCounter(logging.getLogger(f"teleop.{self.name}_node.driver"))
 
     def step(self) -> None:
         now_s = self.clock.now_s()
-        state = self.driver.read()
-        self.last_state = state
-        if self.cycles % self._publish_every == 0:
-            self._publish(state)
-        self._command(state, now_s)
+        try:
+            state = self.driver.read()
+            self.last_state = state
+            if self.cycles % self._publish_every == 0:
+                self._publish(state)
+            self._command(state, now_s)
+        except HardwareError as exc:
+            self.read_errors.reject(type(exc).__name__, str(exc))
+            self._safe_state(now_s)
+            self.cycles += 1
+            return
         if isinstance(self.driver, SimulatedDevice):
             self.driver.advance(self.period_s)
         self.cycles += 1
@@ -76,6 +89,10 @@ class DeviceNode(Node):
 
     @abstractmethod
     def _command(self, state, now_s: float) -> None: ...
+
+    def _safe_state(self, now_s: float) -> None:
+        """What the device gets in a cycle whose driver failed (default: nothing is sent, a
+        position-controlled device holds its last target)."""
 
 
 def ready(driver: Driver) -> Driver:
