@@ -6,9 +6,10 @@ from exograsp.spec_io import load_spec, spec_to_dict
 
 #: Keys left at their defaults, and why: the session gives every child its own bus
 #: endpoints; the sim driver's program is ``scenario.program``; the file options need files;
-#: only the sim drivers exist yet.
+#: the real drivers need devices (their options are checked in the driver tests); a secured
+#: bus needs the files of ``exograsp secure init`` (tests/test_secure.py).
 UNCHANGED = {
-    "hand.driver", "exo.driver",
+    "hand.driver", "exo.driver", "bus.secure", "bus.identity",
     "bus.connect", "bus.listen", "bus.mode", "bus.multicast_scouting",
     "exo.options.program", "exo.options.kinematics_toml", "exo.options.operator_toml",
 }
@@ -28,7 +29,9 @@ SPECIAL = {
     "hand.options.scene.object_xy_m": [0.005, -0.005], "hand.options.scene.wrist_quat_wxyz": [0.0, 1.0, 0.0, 0.0],
     "hand.options.scene.weld_solimp": [0.9, 0.99, 0.001, 0.5, 2.0],
     "teleop.rate_hz": 50.0, "teleop.status_rate_hz": 5.0, "teleop.feedback_delay_s": 0.02,
-    "teleop.passivity.publish_hz": 50.0, "teleop.passivity.observer": "sampled",
+    "teleop.passivity.publish_hz": 50.0,
+    "hand.limits.target_slew_rad_s": 40.0,
+    "exo.limits.position_min_rad": [-3.0] * 5, "exo.limits.position_max_rad": [3.0] * 5,
     "teleop.passivity.torque_limit_nm": 0.35, "teleop.nullspace.actuator_limit_nm": [0.35] * 5,
     "teleop.force_reflection.sign": [-1.0] + [1.0] * 8,
     "teleop.mapping.ring_weights": [0.6, 0.4], "teleop.mapping.little_weights": [0.4, 0.6],

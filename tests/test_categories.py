@@ -76,8 +76,8 @@ def test_canonical_model_is_the_mean_instance():
     assert obj.params["top_diameter_m"] == pytest.approx(0.075)
     assert obj.params["bottom_diameter_m"] == pytest.approx(0.06)
     np.testing.assert_allclose(obj.vertices_m, make_glass().vertices_m, atol=1e-12)
-    with pytest.raises(LearningError, match="sphere, glass"):
-        canonical_model("mug")
+    with pytest.raises(LearningError, match="sphere, glass, mug"):
+        canonical_model("teapot")
 
 
 def test_sets_are_deterministic_and_test_instances_novel(glasses):

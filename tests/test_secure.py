@@ -139,7 +139,7 @@ def test_only_the_teleop_identity_moves_the_hand_and_the_exo(tmp_path):
 
     threading.Thread(target=ack, daemon=True).start()
     try:
-        nodes.append(_start("hand", "--driver", "sim", "--secure", str(tmp_path)))
+        nodes.append(_start("hand", "--driver", "sim", "--set", "scenario.wrist_approach=false", "--secure", str(tmp_path)))
         nodes.append(_start("exo", "--driver", "sim", "--no-passivity", "--secure", str(tmp_path)))
         monitor = _session(str(tmp_path / "monitor.json5"))
         sessions.append(monitor)

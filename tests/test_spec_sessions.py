@@ -64,7 +64,7 @@ def test_realtime_children_build_exactly_what_lockstep_builds(tmp_path):
         assert child.keys() == lockstep[name].keys()
         for part in child:  # field by field, so that a failure names the config
             assert child[part] == lockstep[name][part], (name, part)
-    assert lockstep["teleop"]["node"]["rate_hz"] == 50.0 and lockstep["exo"]["passivity"]["observer"] == "sampled"
+    assert lockstep["teleop"]["node"]["rate_hz"] == 50.0 and lockstep["exo"]["passivity"]["credit_limit_j"] == 0.005 * 1.25
 
 
 def _feedback(recording):
