@@ -24,6 +24,7 @@ def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--object", default="glass")
+    ap.add_argument("--rate-hz", type=float, default=None, help="teleop.rate_hz (default: the spec's)")
     args = ap.parse_args(argv)
     from recordings.reader import Recording
     from teleop.bus import topics
@@ -35,6 +36,8 @@ def main(argv: list[str]) -> int:
         out = Path(tmp)
         cmd = [sys.executable, "-m", "exograsp", "session", "--sim", "--duration", str(args.duration),
                "--object", args.object, "--out", str(out), "--json"]
+        if args.rate_hz is not None:
+            cmd += ["--rate-hz", str(args.rate_hz)]
         print("running:", " ".join(cmd[2:]), flush=True)
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.duration + 180)
         if proc.returncode != 0:
@@ -50,7 +53,7 @@ def main(argv: list[str]) -> int:
             frac = overruns / cycles if cycles else float("nan")
             print(f"{node:6s} loop: {rate.get('rate_hz')} Hz, {cycles} cycles, {overruns} overruns "
                   f"({100 * frac:.2f} %), max period {1e3 * (rate.get('max_period_s') or float('nan')):.2f} ms")
-            if node in ("exo", "hand") and not frac < 0.01:
+            if not frac < 0.01:
                 failed = True
         with Recording(recording) as rec:
             samples = []
@@ -63,7 +66,7 @@ def main(argv: list[str]) -> int:
         print("min observed port energy [mJ]:", summary.get("min_port_energy_mj"))
         print("messages recorded:", {k.removeprefix("exograsp/"): v for k, v in sorted(counts.items())})
         print(f"load average after: {os.getloadavg()[0]:.2f}")
-        print("low level < 1 % overruns:", "yes" if not failed else "NO")
+        print("every node < 1 % overruns:", "yes" if not failed else "NO")
     return 1 if failed else 0
 
 
