@@ -162,7 +162,11 @@ class JointMapping:
 
     def command(self, q14_rad, dt_s: float) -> Applied:
         """Mapped, low-passed and rate-limited targets for one teleop cycle of ``dt_s``."""
-        return check_hand_targets(self.filter.step(self.map(q14_rad), dt_s))
+        return self.smooth(self.map(q14_rad), dt_s)
+
+    def smooth(self, mapped_rad: np.ndarray, dt_s: float) -> Applied:
+        """One filter step towards already mapped targets (9,) [rad] (``map``)."""
+        return check_hand_targets(self.filter.step(mapped_rad, dt_s))
 
     def jacobian(self) -> np.ndarray:
         """``d q_svh / d q14`` (9, 14) [rad/rad] inside the ranges (clipping ignored)."""

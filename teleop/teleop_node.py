@@ -1,6 +1,7 @@
 """The teleop node: operator joints → hand targets, hand currents → operator torques.
 
-Each ``step()`` (``rate_hz``, default 100 Hz as in the paper, up to 1 kHz) runs::
+Each ``step()`` (``rate_hz``, default 1 kHz, the paper's low-level rate; 100 Hz is the
+paper's teleoperation module) runs::
 
     position:  q14 (EXO_JOINT_STATES) → calibration-normalised JointMapping → TargetFilter
                → q9 targets (HAND_COMMANDS)
@@ -8,6 +9,15 @@ Each ``step()`` (``rate_hz``, default 100 Hz as in the paper, up to 1 kHz) runs:
                → ForceReflection.operator_torques (gains) → tau14_des [N m] (FEEDBACK)
                → NullSpaceSolver with the U-HEx torque Jacobians J_f(q14)
                → tau5 [N m] (EXO_MOTOR_COMMANDS), rendering error (RENDERING)
+
+Hot path. HAND_COMMANDS and EXO_MOTOR_COMMANDS go out every cycle; the monitoring topics
+FEEDBACK and RENDERING every ``rate_hz / monitor_hz``-th cycle (STATUS at ``status_rate_hz``).
+The state topics arrive at 200 Hz, so most 1 kHz cycles see no new input: the mapping of
+q14 is recomputed only for a new exo sample (the target filter still steps every cycle),
+and the force path (reflection, torque Jacobians, null-space solve) only for a new exo or
+hand sample or a new fade-in factor; otherwise the previous cycle's torques are sent again
+(the same function of the same inputs). Messages are encoded by preallocated
+``codec.JointStateEncoder``s.
 
 Safety. Each input stream has a ``Watchdog``; while either is older than its timeout the
 feedback torques are zero, the hand command is held at the last target computed from
@@ -48,6 +58,7 @@ from teleop.force_reflection import ForceReflection, ForceReflectionConfig
 from teleop.mapping import JointMapping, MappingConfig
 from teleop.nodes.node import JointCommandInbox, JointStatePublisher, Node
 from teleop.nullspace import NullSpaceConfig, NullSpaceSolver
+from teleop.rate import whole_multiple
 
 log = logging.getLogger(__name__)
 
@@ -56,10 +67,12 @@ log = logging.getLogger(__name__)
 class TeleopNodeConfig:
     """Teleop node settings (defaults documented per field).
 
-    - ``rate_hz``: loop rate (100 Hz, the paper's teleoperation module; ≤ 1000).
+    - ``rate_hz``: loop rate (1000 Hz; ≤ 1000; the paper's teleoperation module ran at 100 Hz).
     - ``exo_timeout_s`` / ``hand_timeout_s``: watchdog timeouts of the two input streams
       (50 ms = 10 periods of the 200 Hz state topics).
     - ``status_rate_hz``: STATUS rate (10 Hz).
+    - ``monitor_hz``: FEEDBACK and RENDERING rate (100 Hz; every cycle when ``rate_hz`` is
+      not faster; else it must divide ``rate_hz``).
     - ``feedback``: force reflection on (True) or off (hand commands only).
     - ``feedback_gain``: scale on every reflection gain (1.0 = the law's gains); applied
       by ``TeleopLaws.default(feedback_gain=...)``, which ``exograsp.build`` calls.
@@ -72,10 +85,11 @@ class TeleopNodeConfig:
     - ``latency_window``: samples kept for the latency percentiles (1000).
     """
 
-    rate_hz: float = 100.0
+    rate_hz: float = 1000.0
     exo_timeout_s: float = 0.05
     hand_timeout_s: float = 0.05
     status_rate_hz: float = 10.0
+    monitor_hz: float = 100.0
     feedback: bool = True
     feedback_gain: float = 1.0
     feedback_delay_s: float = 0.0
@@ -86,9 +100,12 @@ class TeleopNodeConfig:
     def __post_init__(self) -> None:
         if not (0 < self.rate_hz <= 1000):
             raise TeleopConfigError(f"TeleopNodeConfig.rate_hz: expected 0 < rate_hz <= 1000 Hz, got {self.rate_hz!r}")
-        for name in ("exo_timeout_s", "hand_timeout_s", "status_rate_hz", "overrun_factor"):
+        for name in ("exo_timeout_s", "hand_timeout_s", "status_rate_hz", "monitor_hz", "overrun_factor"):
             if not getattr(self, name) > 0:
                 raise TeleopConfigError(f"TeleopNodeConfig.{name}: expected a value > 0, got {getattr(self, name)!r}")
+        if self.monitor_hz < self.rate_hz and whole_multiple(self.rate_hz, self.monitor_hz) is None:
+            raise TeleopConfigError(f"TeleopNodeConfig.monitor_hz: {self.monitor_hz:g} Hz must divide rate_hz = "
+                                    f"{self.rate_hz:g} Hz (e.g. 100 for 1000)")
         if not (math.isfinite(self.feedback_gain) and self.feedback_gain >= 0):
             raise TeleopConfigError(f"TeleopNodeConfig.feedback_gain: expected a finite value >= 0, got {self.feedback_gain!r}")
         if not self.feedback_ramp_s >= 0:
@@ -98,6 +115,11 @@ class TeleopNodeConfig:
 
     def as_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @property
+    def monitor_every(self) -> int:
+        """FEEDBACK and RENDERING go out every this many cycles."""
+        return 1 if self.monitor_hz >= self.rate_hz else whole_multiple(self.rate_hz, self.monitor_hz)
 
 
 class TeleopLaws:
@@ -111,6 +133,7 @@ class TeleopLaws:
 
     def __init__(self, mapping, reflection, solver) -> None:
         self.mapping, self.reflection, self.solver = mapping, reflection, solver
+        self._mapped_key, self._mapped = None, None
 
     @classmethod
     def default(cls, calibration: Calibration | None = None, mapping: MappingConfig | None = None,
@@ -127,9 +150,13 @@ class TeleopLaws:
         rc = replace(rc, gain=tuple(g * feedback_gain for g in rc.gain))
         return cls(joint_mapping, ForceReflection(joint_mapping.jacobian(), rc), NullSpaceSolver(nullspace))
 
-    def hand_command(self, q14_rad: np.ndarray, dt_s: float) -> np.ndarray:
-        """Filtered channel targets (9,) [rad] for operator joints q14 (14,) [rad]."""
-        return self.mapping.command(q14_rad, dt_s).values
+    def hand_command(self, q14_rad: np.ndarray, dt_s: float, key=None) -> np.ndarray:
+        """Filtered channel targets (9,) [rad] for operator joints q14 (14,) [rad]. With a
+        ``key`` (e.g. the exo sample's sequence number) the mapping of q14 is reused while
+        the key stays the same; the filter steps on every call."""
+        if key is None or key != self._mapped_key:
+            self._mapped, self._mapped_key = self.mapping.map(q14_rad), key
+        return self.mapping.smooth(self._mapped, dt_s).values
 
     def operator_torques(self, current_a: np.ndarray, q14_rad: np.ndarray) -> np.ndarray:
         """Desired operator joint torques (14,) [N m] from the hand's channel currents (9,) [A]."""
@@ -173,6 +200,10 @@ class TeleopNode(Node):
         self.motor_commands = JointStatePublisher(bus, topics.EXO_MOTOR_COMMANDS, uhex.ACTUATOR_FULL_NAMES)
         self.feedback = JointStatePublisher(bus, topics.FEEDBACK, uhex.JOINT_FULL_NAMES)
         self.rendering = JointStatePublisher(bus, topics.RENDERING, uhex.ACTUATOR_FULL_NAMES)
+        self._monitor_every = c.monitor_every
+        #: (exo sequence, hand sequence, fade-in factor) of the force path's last result.
+        self._force_key: tuple | None = None
+        self._force_out = None
         self._status_pub = bus.publisher(topics.STATUS)
         self._events_pub = bus.publisher(topics.EVENTS)
         self._delay_line: deque = deque()
@@ -216,7 +247,7 @@ class TeleopNode(Node):
                 self._fresh_since_s = now_s
                 if self.last_safe_target_rad is None:
                     self._start_from_hand_position()
-            target = self.laws.hand_command(q14_rad, dt_s)
+            target = self.laws.hand_command(q14_rad, dt_s, key=exo_seq)
             self.last_safe_target_rad = target
             self.hand_command_state = "tracking"
         elif self.last_safe_target_rad is not None:
@@ -236,10 +267,17 @@ class TeleopNode(Node):
 
         out = None
         if fresh and self.config.feedback:
-            try:
-                out = self._reflect(q14_rad, self.hand.latest[0], self._ramp(now_s))
-            except (HardwareError, TeleopError, ValueError) as exc:  # e.g. a linkage pose without closure
-                self.law_errors.reject("force_reflection", f"{type(exc).__name__}: {exc}")
+            current_a, _, hand_seq = self.hand.latest
+            key = (exo_seq, hand_seq, self._ramp(now_s))
+            if key == self._force_key:
+                out = self._force_out
+            else:
+                try:
+                    out = self._reflect(q14_rad, current_a, key[2])
+                    self._force_key, self._force_out = key, out
+                except (HardwareError, TeleopError, ValueError) as exc:  # e.g. a linkage pose without closure
+                    self.law_errors.reject("force_reflection", f"{type(exc).__name__}: {exc}")
+                    self._force_key = None
         if out is not None:
             if self.config.feedback_delay_s > 0:
                 out = self._delayed(now_s, out)
@@ -249,8 +287,9 @@ class TeleopNode(Node):
             self._delay_out = out
         self.tau_operator_nm, self.tau_actuator_nm, self.rendering_error_nm = out
         self.motor_commands.put(now_s, effort=self.tau_actuator_nm)
-        self.feedback.put(now_s, effort=self.tau_operator_nm)
-        self.rendering.put(now_s, position=self.rendering_error_nm, effort=self.tau_actuator_nm)
+        if (self.cycles - 1) % self._monitor_every == 0:
+            self.feedback.put(now_s, effort=self.tau_operator_nm)
+            self.rendering.put(now_s, position=self.rendering_error_nm, effort=self.tau_actuator_nm)
         self._compute_s.append(self._timer() - t0)
         if now_s >= self._next_status_s:
             self._publish_status(now_s)

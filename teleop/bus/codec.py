@@ -11,6 +11,10 @@ Helpers build and unpack the three types the bus uses::
                                    json_payload(obj) / json_from_payload(data)   (bytes, one JSON value)
     geometry_msgs/msg/PoseStamped  pose_stamped(...) / pose_arrays(msg)
 
+``JointStateEncoder`` is the hot path of fixed-size JointStates (the nodes' topics, up to
+1 kHz): the CDR bytes are laid out once for fixed names and fields, and each message only
+writes its stamp and values into them (the same bytes as rosbags' serialiser, tested).
+
 Every other type of the Humble typestore works with ``encode``/``decode`` as well.
 Malformed payloads raise ``CodecError``; a node counts them in a ``RejectCounter``.
 """
@@ -20,6 +24,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import struct
 from collections import Counter
 from dataclasses import dataclass
 from functools import lru_cache
@@ -94,13 +99,18 @@ def msgdef_text(msg_type: str) -> str:
     return text
 
 
-def _stamp(stamp_s: float):
+def _sec_nanosec(stamp_s: float) -> tuple[int, int]:
     if not math.isfinite(stamp_s) or stamp_s < 0:
         raise CodecError(f"stamp_s must be a finite time >= 0 s, got {stamp_s!r}")
     sec = int(math.floor(stamp_s))
     nanosec = int(round((stamp_s - sec) * 1e9))
     if nanosec >= 1_000_000_000:
         sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    return sec, nanosec
+
+
+def _stamp(stamp_s: float):
+    sec, nanosec = _sec_nanosec(stamp_s)
     return _msg_class("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec)
 
 
@@ -138,6 +148,74 @@ def joint_state(names, position=(), velocity=(), effort=(), stamp_s: float = 0.0
         if names and v.size not in (0, len(names)):
             raise CodecError(f"JointState.{what}: expected 0 or {len(names)} values (one per name), got {v.size}")
     return _msg_class(JOINT_STATE)(header=_header(stamp_s, frame_id), name=names, **fields)
+
+
+_JS_FIELDS = ("position", "velocity", "effort")
+_STAMP = struct.Struct("<iI")
+
+
+class JointStateEncoder:
+    """CDR bytes of JointStates with fixed ``names`` and ``fields`` (a subset of position,
+    velocity, effort carrying one value per name; the others empty), ``frame_id`` "".
+
+    Little-endian CDR after the 4-byte encapsulation header, alignment counted from its
+    end: stamp ``int32 sec, uint32 nanosec``; each string ``uint32 length+1`` (aligned 4),
+    bytes, NUL; each sequence ``uint32 count`` (aligned 4), then float64 values aligned 8.
+    The layout is built once and checked against rosbags' bytes of a probe message (a
+    ``CodecError`` if they differ); ``encode`` writes the stamp and values into it."""
+
+    def __init__(self, names, fields=("position",)) -> None:
+        self.names = tuple(_ros_string(n, "JointState.name") for n in names)
+        unknown = set(fields) - set(_JS_FIELDS)
+        if unknown:
+            raise CodecError(f"JointStateEncoder: unknown fields {sorted(unknown)}; valid: {', '.join(_JS_FIELDS)}")
+        self.fields = tuple(f for f in _JS_FIELDS if f in fields)
+        n = len(self.names)
+        out = bytearray(b"\x00\x01\x00\x00")
+
+        def align(k: int) -> None:
+            out.extend(b"\x00" * (-(len(out) - 4) % k))
+
+        def string(text: str) -> None:
+            raw = text.encode()
+            align(4)
+            out.extend(struct.pack("<I", len(raw) + 1) + raw + b"\x00")
+
+        out.extend(bytes(8))  # stamp
+        string("")  # frame_id
+        align(4)
+        out.extend(struct.pack("<I", n))
+        for name in self.names:
+            string(name)
+        offsets = {}
+        for f in _JS_FIELDS:
+            size = n if f in self.fields else 0
+            align(4)
+            out.extend(struct.pack("<I", size))
+            if size:
+                align(8)
+                offsets[f] = len(out)
+                out.extend(bytes(8 * size))
+        self._buf = out
+        self._views = {f: np.frombuffer(out, dtype="<f8", count=n, offset=o) for f, o in offsets.items()}
+        probe = {f: np.arange(n) + 0.25 * (i + 1) for i, f in enumerate(self.fields)}
+        expected = encode(JOINT_STATE, joint_state(self.names, stamp_s=1.5, **probe))
+        if self.encode(1.5, **probe) != expected:
+            raise CodecError(f"JointStateEncoder: the CDR layout of {n} names {self.fields} differs from rosbags'")
+
+    def encode(self, stamp_s: float, position=None, velocity=None, effort=None) -> bytes:
+        """The message's bytes; each of ``fields`` must be given (len(names) numbers)."""
+        _STAMP.pack_into(self._buf, 4, *_sec_nanosec(stamp_s))
+        for f, values in (("position", position), ("velocity", velocity), ("effort", effort)):
+            view = self._views.get(f)
+            if view is None:
+                continue
+            if getattr(values, "shape", None) != view.shape:
+                values = _f64(values, f)
+                if values.shape != view.shape:
+                    raise CodecError(f"JointState.{f}: expected {view.size} values (one per name), got {values.size}")
+            view[:] = values
+        return bytes(self._buf)
 
 
 @dataclass(frozen=True)

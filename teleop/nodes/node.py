@@ -170,16 +170,23 @@ class JointCommandInbox:
 
 
 class JointStatePublisher:
-    """Publishes JointStates with the fixed names of one topic."""
+    """Publishes JointStates with the fixed names of one topic; each combination of filled
+    fields gets one ``codec.JointStateEncoder`` (laid out once, then stamp and values only)."""
 
     def __init__(self, bus: Bus, key: str, names: tuple[str, ...]) -> None:
         self.key, self.names = key, tuple(names)
         self._pub = bus.publisher(key)
+        self._encoders: dict[tuple[bool, bool, bool], codec.JointStateEncoder] = {}
 
     @property
     def count(self) -> int:
         return self._pub.count
 
     def put(self, stamp_s: float, position=(), velocity=(), effort=()) -> None:
-        msg = codec.joint_state(self.names, position, velocity, effort, stamp_s=stamp_s)
-        self._pub.put(codec.encode(codec.JOINT_STATE, msg))
+        """Publish one message; a field given as ``()`` (or any empty sequence) stays empty."""
+        filled = (len(position) > 0, len(velocity) > 0, len(effort) > 0)
+        encoder = self._encoders.get(filled)
+        if encoder is None:
+            fields = tuple(f for f, on in zip(("position", "velocity", "effort"), filled) if on)
+            encoder = self._encoders[filled] = codec.JointStateEncoder(self.names, fields)
+        self._pub.put(encoder.encode(stamp_s, position, velocity, effort))

@@ -1,0 +1,100 @@
+"""The teleop node's hot path: preallocated JointState encoding equals rosbags' bytes, the
+monitoring topics are decimated, and the optimised cycle gives the outputs the node gave
+before its optimisation on a recorded input sequence (tests/teleop_reference.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hardware import svh, uhex
+from hardware.clock import SimClock
+from teleop.bus import LocalBus, codec, topics
+from teleop.errors import CodecError, TeleopConfigError
+from teleop.nodes.node import JointStatePublisher
+from teleop.teleop_node import TeleopNodeConfig
+from tests import teleop_reference as ref
+
+
+def _rosbags(names, stamp_s, **fields):
+    return codec.encode(codec.JOINT_STATE, codec.joint_state(names, stamp_s=stamp_s, **fields))
+
+
+@pytest.mark.parametrize("fields", [("position",), ("effort",), ("position", "effort"),
+                                    ("position", "velocity", "effort"), ("velocity",)])
+@pytest.mark.parametrize("names", [svh.CHANNEL_FULL_NAMES, uhex.JOINT_FULL_NAMES, uhex.ACTUATOR_FULL_NAMES,
+                                   ("a", "bb", "ccc", "dddd", "ünï")])
+def test_encoder_bytes_equal_rosbags(names, fields):
+    rng = np.random.default_rng(len(names) + len(fields))
+    enc = codec.JointStateEncoder(names, fields)
+    for stamp_s in (0.0, 1.5, 1234.000000001, 7.9999999999, float(rng.uniform(0, 1e6))):
+        values = {f: rng.normal(size=len(names)) * 10.0 ** rng.integers(-9, 9) for f in fields}
+        values[fields[0]][0] = -0.0
+        got = enc.encode(stamp_s, **values)
+        assert got == _rosbags(names, stamp_s, **values)
+        back = codec.joint_state_arrays(codec.decode(codec.JOINT_STATE, got))
+        for f in fields:
+            np.testing.assert_array_equal(getattr(back, f), values[f])
+
+
+def test_encoder_refuses_wrong_values():
+    enc = codec.JointStateEncoder(svh.CHANNEL_FULL_NAMES, ("position",))
+    with pytest.raises(CodecError, match="expected 9 values"):
+        enc.encode(1.0, position=np.zeros(8))
+    with pytest.raises(CodecError, match="expected 9 values"):
+        enc.encode(1.0, position=None)
+    with pytest.raises(CodecError, match="stamp_s"):
+        enc.encode(-1.0, position=np.zeros(9))
+    with pytest.raises(CodecError, match="unknown fields"):
+        codec.JointStateEncoder(("a",), ("torque",))
+    # a list is fine, and the encoder keeps no reference to the caller's array
+    v = np.arange(9.0)
+    first = enc.encode(2.0, position=v)
+    v[:] = -1.0
+    assert first == _rosbags(svh.CHANNEL_FULL_NAMES, 2.0, position=np.arange(9.0))
+    assert enc.encode(2.0, position=list(range(9))) == first
+
+
+def test_publisher_encodes_each_field_combination_like_rosbags():
+    bus, got = LocalBus(), []
+    bus.subscribe(topics.RENDERING, lambda k, p: got.append(p))
+    pub = JointStatePublisher(bus, topics.RENDERING, uhex.ACTUATOR_FULL_NAMES)
+    a, b = np.linspace(-1, 1, 5), np.linspace(2, 3, 5)
+    pub.put(0.5, position=a, effort=b)
+    pub.put(0.75, effort=b)
+    pub.put(1.0, position=a, effort=b)
+    names = uhex.ACTUATOR_FULL_NAMES
+    assert got == [_rosbags(names, 0.5, position=a, effort=b), _rosbags(names, 0.75, effort=b),
+                   _rosbags(names, 1.0, position=a, effort=b)]
+    with pytest.raises(CodecError, match="expected 5 values"):
+        pub.put(1.0, effort=np.zeros(4))
+
+
+def test_monitoring_topics_are_decimated():
+    got, node = ref.replay(ref.make_node, ref.scenario_inputs(), 1000)
+    counts = {k: len(v["cycle"]) for k, v in got.items()}
+    assert counts[topics.HAND_COMMANDS] == counts[topics.EXO_MOTOR_COMMANDS] == 1000
+    assert counts[topics.FEEDBACK] == counts[topics.RENDERING] == 100
+    assert list(got[topics.FEEDBACK]["cycle"]) == list(range(0, 1000, 10))
+    assert node.config.monitor_every == 10
+    assert TeleopNodeConfig(rate_hz=100.0).monitor_every == 1
+    assert TeleopNodeConfig(rate_hz=50.0).monitor_every == 1
+    assert TeleopNodeConfig(rate_hz=500.0, monitor_hz=50.0).monitor_every == 10
+    with pytest.raises(TeleopConfigError, match="monitor_hz"):
+        TeleopNodeConfig(rate_hz=1000.0, monitor_hz=300.0)
+
+
+def test_optimised_cycle_gives_the_reference_outputs():
+    """Equal, to the last bit, to the node before its optimisation on the same inputs
+    (start-up, feedback fade-in, an 80 ms exo gap: watchdog, hold, zero feedback, recovery)."""
+    want = dict(np.load(ref.DATA / "teleop_reference.npz"))
+    got = ref.outputs()
+    for key, value in want.items():
+        np.testing.assert_array_equal(got[key], value, err_msg=key)
+    tau = want["tau_actuator_nm"]
+    assert np.abs(tau).max() > 0.05  # the sequence has contact forces ...
+    zero = np.flatnonzero(np.abs(tau).sum(axis=1) == 0)
+    # ... zero at the first cycle (fade-in 0) and while the exo stream is stale: from the
+    # 50 ms timeout after the last sample before the gap to the first sample after it (5 ms later)
+    assert zero[0] == 0 and zero.size >= 30
+    assert np.all((zero[1:] >= 1000 * (ref.GAP_S[0] + 0.05) - 1) & (zero[1:] <= 1000 * ref.GAP_S[1] + 6))
