@@ -98,3 +98,51 @@ def test_optimised_cycle_gives_the_reference_outputs():
     # 50 ms timeout after the last sample before the gap to the first sample after it (5 ms later)
     assert zero[0] == 0 and zero.size >= 30
     assert np.all((zero[1:] >= 1000 * (ref.GAP_S[0] + 0.05) - 1) & (zero[1:] <= 1000 * ref.GAP_S[1] + 6))
+
+
+def _both(payload: bytes):
+    out = []
+    for decode in (codec.decode_joint_state, lambda d: codec.joint_state_arrays(codec.decode(codec.JOINT_STATE, d))):
+        try:
+            out.append(decode(payload))
+        except CodecError:
+            out.append(None)
+    return out
+
+
+def test_fast_decoder_equals_rosbags_on_valid_and_mutated_payloads():
+    import random
+
+    rng, nrng = random.Random(0), np.random.default_rng(0)
+    payloads = [
+        _rosbags(svh.CHANNEL_FULL_NAMES, 3.25, position=nrng.normal(size=9), velocity=nrng.normal(size=9),
+                 effort=nrng.normal(size=9)),
+        _rosbags(uhex.JOINT_FULL_NAMES, 0.0, position=nrng.normal(size=14)),
+        _rosbags((), 1.0, position=nrng.normal(size=3)),  # nameless command
+        _rosbags(("ä", "b"), 2.0, effort=[1.0, 2.0]),
+    ]
+    n_ok = n_err = 0
+    for base in payloads:
+        for i in range(400):
+            x = bytearray(base)
+            if i:
+                kind = rng.randrange(3)
+                if kind == 0:
+                    x = x[:rng.randrange(len(x))]
+                elif kind == 1:
+                    x += bytes(rng.randrange(1, 9))
+                else:
+                    for _ in range(rng.randrange(1, 4)):
+                        x[rng.randrange(4, len(x))] = rng.randrange(256)
+            fast, slow = _both(bytes(x))
+            assert (fast is None) == (slow is None), bytes(x).hex()
+            if fast is None:
+                n_err += 1
+                continue
+            n_ok += 1
+            assert fast.names == slow.names and fast.stamp_s == slow.stamp_s
+            for f in ("position", "velocity", "effort"):
+                np.testing.assert_array_equal(getattr(fast, f), getattr(slow, f))
+    assert n_ok > 400 and n_err > 400
+    with pytest.raises(CodecError, match="must be bytes"):
+        codec.decode_joint_state("not bytes")

@@ -240,6 +240,60 @@ def joint_state_arrays(msg) -> JointStateArrays:
     )
 
 
+_U32 = struct.Struct("<I")
+
+
+def decode_joint_state(data) -> JointStateArrays:
+    """``joint_state_arrays(decode(JOINT_STATE, data))`` without building the message: a
+    little-endian CDR payload is read in place (the hot path of every node's inbox); any
+    other (big endian, not CDR) takes the general decoder. ``CodecError`` for a payload that
+    is not exactly one JointState (truncated, trailing bytes, bad UTF-8)."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise CodecError(f"{JOINT_STATE!r} payload must be bytes, got {type(data).__name__}")
+    data = bytes(data)
+    if len(data) < 4 or data[:2] != b"\x00\x01":
+        return joint_state_arrays(decode(JOINT_STATE, data))
+    end = len(data)
+
+    def string(p: int) -> tuple[str, int]:
+        p += -(p - 4) % 4
+        (size,) = _U32.unpack_from(data, p)
+        if size == 0 or p + 4 + size > end:
+            raise ValueError(f"a string of {size} bytes at byte {p} does not fit")
+        if data[p + 3 + size] != 0:
+            raise ValueError(f"missing string terminator at byte {p + 3 + size}")
+        return data[p + 4:p + 3 + size].decode(), p + 4 + size
+
+    try:
+        sec, nanosec = _STAMP.unpack_from(data, 4)
+        _frame_id, p = string(12)
+        p += -(p - 4) % 4
+        (n_names,) = _U32.unpack_from(data, p)
+        p += 4
+        names = []
+        for _ in range(n_names):
+            name, p = string(p)
+            names.append(name)
+        values = []
+        for _ in _JS_FIELDS:
+            p += -(p - 4) % 4
+            (count,) = _U32.unpack_from(data, p)
+            p += 4
+            if count:
+                p += -(p - 4) % 8
+                if p + 8 * count > end:
+                    raise ValueError(f"{count} values at byte {p} do not fit")
+                values.append(np.frombuffer(data, dtype="<f8", count=count, offset=p).astype(np.float64))
+                p += 8 * count
+            else:
+                values.append(np.zeros(0))
+    except (struct.error, ValueError, UnicodeDecodeError) as exc:
+        raise CodecError(f"malformed {JOINT_STATE!r} payload ({len(data)} bytes): {type(exc).__name__}: {exc}") from None
+    if not 0 <= end - p <= 3:  # (up to 3 bytes of padding, as rosbags accepts)
+        raise CodecError(f"malformed {JOINT_STATE!r} payload ({len(data)} bytes): {end - p} trailing bytes")
+    return JointStateArrays(tuple(names), *values, stamp_s=sec + nanosec * 1e-9)
+
+
 def string_msg(text: str):
     """A ``std_msgs/msg/String`` carrying ``text`` (exograsp puts one JSON object in it)."""
     return _msg_class(STRING)(data=_ros_string(text, "String.data"))
