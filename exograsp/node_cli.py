@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import resource
 import signal
 import sys
 import threading
@@ -103,6 +105,12 @@ def low_level_gil_switch(interval_s: float = 2e-4) -> None:
     sys.setswitchinterval(interval_s)
 
 
+def _real_time_scheduled() -> bool:
+    """This process runs under ``SCHED_FIFO`` or ``SCHED_RR`` (as 'exograsp session' starts nodes)."""
+    policy = getattr(os, "sched_getscheduler", None)
+    return policy is not None and policy(0) in (os.SCHED_FIFO, os.SCHED_RR)
+
+
 def run_node(args) -> int:
     """``exograsp node NAME``: build node NAME of the spec and run it until stopped."""
     from exograsp.spec_io import load_spec
@@ -125,9 +133,8 @@ def _serve(name: str, spec, duration_s: float | None) -> int:
     from teleop.bus.handshake import Announcer
     from teleop.runner import run_realtime
 
-    if name in ("hand", "exo"):
-        low_level_gil_switch()
-    clock, stop = WallClock(), threading.Event()
+    low_level_gil_switch()  # every node runs a 1 kHz loop next to its bus callbacks
+    clock, stop = WallClock(spin_s=0.0 if _real_time_scheduled() else 2e-4), threading.Event()
 
     def on_signal(signum, frame) -> None:
         log.info("node %s: %s received, stopping", name, signal.Signals(signum).name)
@@ -149,7 +156,9 @@ def _serve(name: str, spec, duration_s: float | None) -> int:
             finally:
                 announcer.close()
                 built.close()
+            usage = resource.getrusage(resource.RUSAGE_SELF)
             summary = {"node": name, "event": "stopped", "counters": node.counters(), "rate": stats.as_dict(),
+                       "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
                        "callback_errors": bus.callback_errors.total, **_extra_summary(name, built)}
     finally:
         for s, handler in previous.items():

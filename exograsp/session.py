@@ -224,7 +224,8 @@ class RealtimeSession:
                             "--connect", self._hub, "--listen", "tcp/127.0.0.1:0"]
                     if spec.recorder.attach_urdf:
                         argv += ["--urdf", str(urdf_path())]
-                    self.children["recorder"] = Child("recorder", argv, self.paths.logs)
+                    self.children["recorder"] = Child("recorder", argv, self.paths.logs,
+                                                      nice=spec.process.recorder_nice)
                 self._start(ready, ["hand", "exo"], spec_path)
                 self._start(ready, ["teleop"], spec_path)
                 if spec.recorder.enabled:

@@ -206,13 +206,15 @@ class ProcessSpec:
     1 kHz exo and hand processes (-10; needs the right to raise priority, else a warning);
     ``low_level_cpus`` they are pinned to, one each ((0, 1); () = none);
     ``low_level_fifo_priority`` their SCHED_FIFO priority (50; 0 = normal);
-    ``teleop_fifo_priority`` (40); ``ready_timeout_s``: how long a child or the recorder
-    may take to report ready (60 s)."""
+    ``teleop_fifo_priority`` (40); ``recorder_nice`` (-10: the recorder keeps up with the
+    1 kHz topics when other work loads the machine; not real time, whose budget the loops need);
+    ``ready_timeout_s``: how long a child or the recorder may take to report ready (60 s)."""
 
     low_level_nice: int = -10
     low_level_cpus: tuple[int, ...] = (0, 1)
     low_level_fifo_priority: int = 50
     teleop_fifo_priority: int = 40
+    recorder_nice: int = -10
     ready_timeout_s: float = 60.0
 
 

@@ -20,19 +20,27 @@ class Clock(Protocol):
 
 
 class WallClock:
-    """Monotonic wall time (``time.perf_counter``)."""
+    """Monotonic wall time (``time.perf_counter``). ``sleep_until_s`` sleeps most of the way
+    and spins the last ``spin_s`` (0.2 ms) for sub-millisecond accuracy under the normal
+    scheduler, whose wake-ups come late by up to its timer slack; ``spin_s = 0`` for a
+    ``SCHED_FIFO`` process, which wakes within tens of µs and whose spinning would count
+    against the kernel's real-time budget (95 % of each CPU, then every real-time task
+    stalls for the rest of the second)."""
+
+    def __init__(self, spin_s: float = 2e-4) -> None:
+        self.spin_s = float(spin_s)
 
     def now_s(self) -> float:
         return time.perf_counter()
 
     def sleep_until_s(self, t_s: float) -> None:
-        # Sleep most of the way, then spin the last 0.2 ms for sub-millisecond accuracy.
+        spin_s = self.spin_s
         while True:
             remaining_s = t_s - time.perf_counter()
             if remaining_s <= 0.0:
                 return
-            if remaining_s > 2e-4:
-                time.sleep(remaining_s - 2e-4)
+            if remaining_s > spin_s:
+                time.sleep(remaining_s - spin_s)
 
 
 class SimClock:

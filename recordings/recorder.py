@@ -271,7 +271,10 @@ class Recorder:
             return
         if self.config.validate:
             try:
-                self._codec.decode(msg_type, payload)
+                if msg_type == self._codec.JOINT_STATE:  # the 1 kHz topics: read in place
+                    self._codec.decode_joint_state(payload)
+                else:
+                    self._codec.decode(msg_type, payload)
             except Exception as exc:  # CodecError, or anything the deserialiser raises
                 self._reject(key, f"malformed {msg_type} payload ({exc})")
                 return

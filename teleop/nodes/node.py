@@ -124,7 +124,7 @@ class JointCommandInbox:
 
     def _on_payload(self, key: str, payload: bytes) -> None:
         try:
-            js = codec.joint_state_arrays(codec.decode(codec.JOINT_STATE, payload))
+            js = codec.decode_joint_state(payload)
             values = self._values(js, self.field)
         except codec.CodecError as exc:
             self.rejects.reject(key, str(exc))
