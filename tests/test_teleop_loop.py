@@ -38,7 +38,9 @@ _KEYS = {"duration_s": "session.duration_s", "seed": "session.seed", "object_nam
 
 
 def _session(calibration_dir, **kw):
-    teleop = kw.pop("teleop", {})
+    # The envelopes below (oscillation per teleop cycle, port energies) were measured with the
+    # teleop node at 100 Hz; the 1 kHz default is covered by tests/test_teleop_hot_path.py.
+    teleop = {"rate_hz": 100.0, **kw.pop("teleop", {})}
     kw.setdefault("duration_s", GRASP_S)
     values = {"operator.calibration_dir": str(calibration_dir), **{_KEYS[k]: v for k, v in kw.items()},
               **{f"teleop.{k}": v for k, v in teleop.items()}}
