@@ -22,7 +22,9 @@ import resource
 import signal
 import sys
 import threading
+from dataclasses import replace
 
+from exograsp.devices_cli import CAN_SHORTHANDS, add_can_arguments
 from exograsp.spec import NODE_NAMES
 
 log = logging.getLogger("exograsp.node")
@@ -52,13 +54,16 @@ def register(subparsers) -> None:
         sp = kinds.add_parser(name, help=NODE_HELP[name],
                               description=f"Run {NODE_HELP[name]} (topics: docs/bus.md; settings: docs/spec.md).")
         add_spec_arguments(sp, "--spec")
-        sp.add_argument("--duration", type=float, default=None, metavar="S",
+        sp.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
                         help="stop after S seconds (default: run until SIGINT/SIGTERM)")
-        g = sp.add_argument_group("bus (shorthands for --set bus.connect/bus.listen)")
+        g = sp.add_argument_group("bus (shorthands for --set bus.connect/bus.listen/bus.secure)")
         g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                        help="connect to a peer or router, e.g. tcp/192.168.1.10:7447 (repeatable)")
         g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                        help="listen for peers, e.g. tcp/0.0.0.0:7447 (repeatable)")
+        g.add_argument("--secure", default=None, metavar="DIR",
+                       help=f"a secured deployment ('exograsp secure init DIR'): use DIR/{name}.json5 "
+                            "(docs/deployment.md)")
         g = sp.add_argument_group("shorthands (each is one --set)")
         g.add_argument("--rate-hz", type=float, default=None, help=f"{name}.rate_hz")
         if name != "teleop":
@@ -68,14 +73,28 @@ def register(subparsers) -> None:
         if name == "hand":
             g.add_argument("--object", default=None, metavar="NAME",
                            help="scenario.object.name (sim driver): sphere, glass or a mesh path")
+            g.add_argument("--port", default=None, metavar="DEV",
+                           help="hand.options.port (svh-serial driver): /dev/ttyUSB0, /dev/svh, a pty")
         if name == "exo":
             g.add_argument("--program", default=None, metavar="NAME", help="scenario.program (sim driver)")
             g.add_argument("--seed", type=int, default=None, help="session.seed: offset of the program's seed")
             g.add_argument("--no-passivity", action="store_true",
                            help="teleop.passivity.enabled = false (the port energy is still observed)")
+            add_can_arguments(g)
         if name == "teleop":
             g.add_argument("--feedback-gain", type=float, default=None, help="teleop.feedback_gain")
         sp.set_defaults(func=run_node)
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (value > 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text}")
+    return value
 
 
 def _driver_names(kind: str) -> list[str]:
@@ -89,14 +108,14 @@ def node_sets(args) -> list[str]:
     name = args.node_kind
     keys = {"rate_hz": f"{name}.rate_hz", "driver": f"{name}.driver", "publish_hz": f"{name}.publish_hz",
             "object": "scenario.object.name", "program": "scenario.program", "seed": "session.seed",
-            "feedback_gain": "teleop.feedback_gain"}
+            "feedback_gain": "teleop.feedback_gain", "port": "hand.options.port", **CAN_SHORTHANDS}
     sets = [f"{key}={json.dumps(v)}" for flag, key in keys.items() if (v := getattr(args, flag, None)) is not None]
     return sets + (["teleop.passivity.enabled=false"] if getattr(args, "no_passivity", False) else [])
 
 
 def bus_sets(args) -> list[str]:
-    """``--connect``/``--listen`` as ``--set bus.connect=[...]`` items (none when not given)."""
-    return [f"bus.{k}={json.dumps(v)}" for k in ("connect", "listen") if (v := getattr(args, k, None))]
+    """``--connect``/``--listen``/``--secure`` as ``--set bus.connect=[...]`` items (none when not given)."""
+    return [f"bus.{k}={json.dumps(v)}" for k in ("connect", "listen", "secure") if (v := getattr(args, k, None))]
 
 
 def low_level_gil_switch(interval_s: float = 2e-4) -> None:
@@ -142,7 +161,7 @@ def _serve(name: str, spec, duration_s: float | None) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with ZenohBus(spec.bus) as bus:
+        with ZenohBus(replace(spec.bus, identity=name)) as bus:  # identity: the --secure file
             built = build_nodes(spec, bus, clock, only=(name,))
             node = built.nodes[name]
             configs = built.configs()[name]

@@ -28,6 +28,8 @@ instances. A fitted space saves to and loads from one ``.npz`` file with JSON me
 from __future__ import annotations
 
 import json
+import zipfile
+import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -232,6 +234,17 @@ class ShapeSpace:
         """A fitted shape space from :meth:`save`'s file; ``ShapeSpaceError`` if unreadable or inconsistent."""
         path = Path(path)
         try:
+            return cls._load(path)
+        except ShapeSpaceError:
+            raise
+        except (OSError, ValueError, EOFError, KeyError, TypeError, IndexError, AttributeError,
+                zipfile.BadZipFile, zlib.error) as exc:  # a damaged or foreign archive
+            raise ShapeSpaceError(f"{path}: cannot read it as a shape-space .npz file: "
+                                  f"{type(exc).__name__}: {exc}") from None
+
+    @classmethod
+    def _load(cls, path: Path) -> "ShapeSpace":
+        try:
             data = np.load(path, allow_pickle=False)
             if not isinstance(data, np.lib.npyio.NpzFile):
                 raise ValueError("it holds a single array, not a .npz archive")
@@ -245,6 +258,10 @@ class ShapeSpace:
                                   "'exograsp shapespace build'")
         if meta.get("format") != FORMAT:
             raise ShapeSpaceError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+        bad = [k for k, v in arrays.items() if v.dtype.kind in "fc" and not np.isfinite(v).all()]
+        if bad:
+            raise ShapeSpaceError(f"{path}: NaN or infinite values in {', '.join(sorted(bad))}; the file is corrupt, "
+                                  "build the shape space again")
         M, K = arrays["canonical"].shape[0], arrays["components"].shape[0]
         if (arrays["G"].shape != (M, M) or arrays["components"].shape[1] != 3 * M
                 or arrays["w_basis"].shape != (K, M, 3)):

@@ -25,6 +25,8 @@ SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 SESSION_METADATA = "exograsp.session"
 RECORDER_STATS_METADATA = "exograsp.recorder_stats"
+#: topic -> [[from_ns, to_ns], ...]: silences of a periodic topic (a node killed, the bus cut)
+GAPS_METADATA = "exograsp.gaps"
 URDF_ATTACHMENT = "hand.urdf"
 COMPRESSIONS = ("zstd", "lz4", "none")
 
@@ -32,9 +34,16 @@ COMPRESSIONS = ("zstd", "lz4", "none")
 def ensure_new_output(path: Path, force: bool) -> Path:
     """Refuse to overwrite ``path`` unless ``force``; create its parent folder."""
     path = Path(path)
+    if path.is_dir():
+        raise RecordingError(f"{path}: is a folder; give a file name")
     if path.exists() and not force:
         raise OutputExistsError(f"{path}: output exists; choose another name or pass --force to overwrite it")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RecordingError(f"{path.parent}: cannot create the output folder: {exc.strerror or exc}") from None
+    if not os.access(path.parent, os.W_OK):
+        raise RecordingError(f"{path.parent}: the output folder is not writable")
     return path
 
 
@@ -66,7 +75,10 @@ class SessionWriter:
             raise RecordingError(f"unknown compression {compression!r}; valid: {', '.join(COMPRESSIONS)}")
         self.path = ensure_new_output(Path(path), force)
         kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
-        self._file = open(self.path, "wb")
+        try:
+            self._file = open(self.path, "wb")
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot write: {exc.strerror or exc}") from None
         self._writer = Writer(self._file, chunk_size=chunk_size_bytes, compression=kind)
         self._writer.start(profile=PROFILE, library=library)
         self._schemas: dict[str, int] = {}
@@ -123,9 +135,13 @@ class SessionWriter:
             return
         self._closed = True
         try:
-            self._writer.finish()
-        finally:
-            self._file.close()
+            try:
+                self._writer.finish()
+            finally:
+                self._file.close()
+        except OSError as exc:  # a full disk, a file-size limit, a vanished mount
+            raise RecordingError(f"{self.path}: cannot finish the file: {exc.strerror or exc}; the chunks written "
+                                 f"before are kept: recover them with 'exograsp recordings repair {self.path}'") from exc
 
     def __enter__(self) -> "SessionWriter":
         return self

@@ -25,6 +25,7 @@ import logging
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from teleop.bus import topics
 from teleop.bus.codec import RejectCounter
@@ -44,7 +45,11 @@ class BusConfig:
     ``udp/...``); ``mode``: ``peer`` (default), ``client`` (through a router only) or
     ``router``; ``multicast_scouting``: discover peers by UDP multicast (off by default: it
     reaches other machines on the LAN); ``rendezvous``: the loopback endpoint used when
-    neither ``connect`` nor ``listen`` is given ("" disables the rendezvous).
+    neither ``connect`` nor ``listen`` is given ("" disables the rendezvous); ``secure``: the
+    folder of a secured deployment (``exograsp secure init DIR``): the session then loads
+    ``DIR/<identity>.json5`` as it is (credentials, access control; ``connect``/``listen``,
+    when given, replace its endpoints); ``identity``: which one (each command sets its own:
+    the node's name, ``recorder`` for ``record``; default ``monitor``).
     """
 
     connect: tuple[str, ...] = ()
@@ -52,6 +57,8 @@ class BusConfig:
     mode: str = "peer"
     multicast_scouting: bool = False
     rendezvous: str = "tcp/127.0.0.1:7447"
+    secure: str = ""
+    identity: str = ""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -62,10 +69,28 @@ class BusConfig:
         object.__setattr__(self, "connect", tuple(self.connect))
         object.__setattr__(self, "listen", tuple(self.listen))
 
+    def secure_file(self) -> Path:
+        """``secure/<identity>.json5``; ``BusError`` naming the fix when it is missing."""
+        path = Path(self.secure) / f"{self.identity or 'monitor'}.json5"
+        if not path.is_file():
+            raise BusError(f"bus.secure {self.secure}: no {path.name} there; create the deployment with "
+                           f"'exograsp secure init {self.secure}'")
+        return path
+
     def zenoh_config(self, connect=None, listen=None):
         """The ``zenoh.Config`` of these settings (``connect``/``listen`` override them)."""
         import zenoh
 
+        if self.secure:
+            path = self.secure_file()
+            try:
+                conf = zenoh.Config.from_file(str(path))
+            except zenoh.ZError as exc:
+                raise BusError(f"cannot load the secured configuration {path}: {exc}") from None
+            for key, endpoints in (("connect", connect or self.connect), ("listen", listen or self.listen)):
+                if endpoints:
+                    conf.insert_json5(f"{key}/endpoints", json.dumps(list(endpoints)))
+            return conf
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
@@ -144,7 +169,7 @@ class ZenohBus(_BusBase):
     def _open(self, c: BusConfig):
         z = self._zenoh
         try:
-            if c.connect or c.listen or not c.rendezvous:
+            if c.connect or c.listen or not c.rendezvous or c.secure:
                 return z.open(c.zenoh_config())
             try:  # rendezvous: be the first on the well-known port, or join who is
                 return z.open(c.zenoh_config(listen=[c.rendezvous]))
@@ -153,8 +178,9 @@ class ZenohBus(_BusBase):
                 log.info("%s is taken: connecting to it", c.rendezvous)
                 return z.open(c.zenoh_config(connect=[c.rendezvous], listen=[f"{host}:0"]))
         except z.ZError as exc:
+            hint = (" (a secured client needs its router, the teleop node, to be running)" if c.secure else "")
             raise BusError(f"cannot open the Zenoh session with {c}: {exc}; check the endpoints "
-                           "(protocol/host:port) and that no other process listens on them") from None
+                           f"(protocol/host:port) and that no other process listens on them{hint}") from None
 
     @property
     def session(self):
@@ -307,7 +333,17 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="listen for peers, e.g. tcp/0.0.0.0:7447 (repeatable); with neither option "
                         "the node meets the others on tcp/127.0.0.1:7447")
+    g.add_argument("--secure", default=None, metavar="DIR",
+                   help="a secured deployment made by 'exograsp secure init DIR': use this command's "
+                        "identity file in DIR (credentials and access control; see docs/deployment.md)")
 
 
-def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
-    return BusConfig(connect=tuple(args.connect or ()), listen=tuple(args.listen or ()))
+def bus_config_from_args(args: argparse.Namespace, identity: str = "monitor") -> BusConfig:
+    """The bus settings of a command's options; with ``--secure DIR``, ``DIR/<identity>.json5``
+    (checked here, before anything starts)."""
+    secure = getattr(args, "secure", None) or ""
+    config = BusConfig(connect=tuple(args.connect or ()), listen=tuple(args.listen or ()), secure=secure,
+                       identity=identity if secure else "")
+    if config.secure:
+        config.secure_file()
+    return config
