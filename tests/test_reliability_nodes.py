@@ -50,7 +50,11 @@ def test_hand_node_sheds_a_flood_and_counts_it():
         clock.advance_s(0.01)
         send(bus, topics.HAND_COMMANDS, [], position=np.full(9, 0.2))
     assert node.counters()["commands_shed"] == 1000 - COMMAND_BURST
-    assert MAX_COMMAND_RATE_HZ == 10 * topics.COMMAND_RATE_HZ
+    for k in range(1000):  # nor at the teleop node's 1 kHz, with 0.5 ms of jitter
+        clock.advance_s(0.001 + (0.0005 if k % 2 else -0.0005))
+        send(bus, topics.HAND_COMMANDS, [], position=np.full(9, 0.2))
+    assert node.counters()["commands_shed"] == 1000 - COMMAND_BURST
+    assert MAX_COMMAND_RATE_HZ == 2 * topics.TELEOP_RATE_HZ
 
 
 def _free_endpoint() -> str:
