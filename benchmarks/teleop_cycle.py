@@ -92,7 +92,9 @@ def main(argv: list[str]) -> int:
     compute_us = 1e6 * np.asarray(node._compute_s)
     print(f"teleop cycle at 1 kHz, {n} cycles: replay {1e6 * wall_s / n:.1f} µs wall, {1e6 * cpu_s / n:.1f} µs CPU per "
           f"cycle (incl. publishing the inputs); node step() p50 {np.percentile(compute_us, 50):.1f} µs, "
-          f"p99 {np.percentile(compute_us, 99):.1f} µs (last {compute_us.size} cycles)")
+          f"p99 {np.percentile(compute_us, 99):.1f} µs (last {compute_us.size} cycles); after the 1 s feedback "
+          f"fade-in (last {n - 1000} cycles): mean {compute_us[-(n - 1000):].mean():.1f} µs, "
+          f"p50 {np.percentile(compute_us[-(n - 1000):], 50):.1f} µs")
     if args.profile:
         prof = cProfile.Profile()
         replay(make, inputs, n, decode=False, before_cycle=lambda k, _: prof.enable() if k == 0 else None)
