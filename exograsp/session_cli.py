@@ -58,7 +58,7 @@ def register(subparsers) -> None:
     g.add_argument("--operator", default=None, metavar="ID", help="operator.id (names the calibration file)")
     g.add_argument("--calibration-dir", default=None, metavar="DIR",
                    help="operator.calibration_dir (default OUT/calibration unless the spec gives one)")
-    g.add_argument("--rate-hz", type=float, default=None, help="teleop.rate_hz (1000)")
+    g.add_argument("--rate-hz", type=float, default=None, help="teleop.rate_hz (100; up to 1000)")
     g.add_argument("--feedback-gain", type=float, default=None, help="teleop.feedback_gain (1.0)")
     g.add_argument("--no-feedback", action="store_true", help="teleop.feedback = false: position teleoperation only")
     g.add_argument("--feedback-delay-ms", type=float, default=None, help="teleop.feedback_delay_s, in ms")

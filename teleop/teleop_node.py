@@ -1,7 +1,7 @@
 """The teleop node: operator joints → hand targets, hand currents → operator torques.
 
-Each ``step()`` (``rate_hz``, default 1 kHz, the paper's low-level rate; 100 Hz is the
-paper's teleoperation module) runs::
+Each ``step()`` (``rate_hz``, default 100 Hz as in the paper's teleoperation module, up
+to 1 kHz, its low-level rate) runs::
 
     position:  q14 (EXO_JOINT_STATES) → calibration-normalised JointMapping → TargetFilter
                → q9 targets (HAND_COMMANDS)
@@ -67,7 +67,8 @@ log = logging.getLogger(__name__)
 class TeleopNodeConfig:
     """Teleop node settings (defaults documented per field).
 
-    - ``rate_hz``: loop rate (1000 Hz; ≤ 1000; the paper's teleoperation module ran at 100 Hz).
+    - ``rate_hz``: loop rate (100 Hz, the paper's teleoperation module; ≤ 1000: 1 kHz does
+      not yet hold its rate on two shared cores, see docs/session.md).
     - ``exo_timeout_s`` / ``hand_timeout_s``: watchdog timeouts of the two input streams
       (50 ms = 10 periods of the 200 Hz state topics).
     - ``status_rate_hz``: STATUS rate (10 Hz).
@@ -85,7 +86,7 @@ class TeleopNodeConfig:
     - ``latency_window``: samples kept for the latency percentiles (1000).
     """
 
-    rate_hz: float = 1000.0
+    rate_hz: float = 100.0
     exo_timeout_s: float = 0.05
     hand_timeout_s: float = 0.05
     status_rate_hz: float = 10.0

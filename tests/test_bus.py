@@ -54,7 +54,7 @@ def test_topic_table_matches_the_contract():
     assert cmd.reliable and cmd.express and cmd.priority == "REAL_TIME" and not cmd.congestion_block
     assert not state.reliable and not state.congestion_block
     assert ev.reliable and ev.congestion_block
-    assert topics.TOPICS[topics.HAND_COMMANDS].rate_hz == 1000 and state.rate_hz == 200
+    assert topics.TOPICS[topics.HAND_COMMANDS].rate_hz == 100 and state.rate_hz == 200
     assert topics.TOPICS[topics.FEEDBACK].rate_hz == topics.TOPICS[topics.RENDERING].rate_hz == 100
 
 

@@ -107,6 +107,6 @@ def test_spec_show_prints_the_effective_spec_and_check_validates_it(tmp_path, ca
     path = tmp_path / "s.toml"
     path.write_text(text)
     assert main(["spec", "check", str(path)]) == 0 and f"ok: {path}" in capsys.readouterr().out
-    path.write_text(text.replace("[teleop]\nrate_hz = 1000.0", "[teleop]\nrate_hz = -3.0"))
+    path.write_text(text.replace("[teleop]\nrate_hz = 100.0", "[teleop]\nrate_hz = -3.0"))
     assert main(["spec", "check", str(path)]) == 1
     assert "teleop.rate_hz: expected a value > 0, got -3.0" in capsys.readouterr().err

@@ -86,7 +86,7 @@ def test_lockstep_recording_is_complete_and_readable_by_three_tools(tmp_path):
     assert stats[topics.EVENTS].written == 3
     assert traffic.published[topics.HAND_JOINT_STATES] == 400  # 200 Hz for 2 s
     assert traffic.published[topics.PASSIVITY] == 200  # 100 Hz
-    assert traffic.published[topics.HAND_COMMANDS] == 400  # 1 kHz, at most every 200 Hz tick of the generator
+    assert traffic.published[topics.HAND_COMMANDS] == 200  # 100 Hz
 
     check = rerun_cli("mcap", "check", str(path))
     assert check.returncode == 0, check.stdout + check.stderr

@@ -54,7 +54,7 @@ def test_hand_node_sheds_a_flood_and_counts_it():
         clock.advance_s(0.001 + (0.0005 if k % 2 else -0.0005))
         send(bus, topics.HAND_COMMANDS, [], position=np.full(9, 0.2))
     assert node.counters()["commands_shed"] == 1000 - COMMAND_BURST
-    assert MAX_COMMAND_RATE_HZ == 2 * topics.TELEOP_RATE_HZ
+    assert MAX_COMMAND_RATE_HZ == 2 * topics.TELEOP_MAX_RATE_HZ
 
 
 def _free_endpoint() -> str:

@@ -41,10 +41,10 @@ OBJECT_POSE = "exograsp/sim/object_pose"
 WRIST_POSE = "exograsp/sim/wrist_pose"
 
 STATE_RATE_HZ = 200.0
-#: A command stream's nominal rate (a streamed grasp execution); the teleop node's command
-#: topics run at its ``rate_hz``, ``TELEOP_RATE_HZ`` by default.
+#: The command topics' nominal rate (the teleop node's default ``rate_hz``); the teleop
+#: node runs at up to ``TELEOP_MAX_RATE_HZ``.
 COMMAND_RATE_HZ = 100.0
-TELEOP_RATE_HZ = 1000.0
+TELEOP_MAX_RATE_HZ = 1000.0
 #: Monitoring topics of the teleop loop (FEEDBACK, RENDERING; PASSIVITY by default).
 MONITOR_RATE_HZ = 100.0
 
@@ -81,7 +81,7 @@ _SPECS = (
     TopicSpec(EXO_MOTOR_STATES, JOINT_STATE, STATE_RATE_HZ,
               "U-HEx actuators: effort is the torque really applied",
               uhex.ACTUATOR_FULL_NAMES, {"position": "rad", "velocity": "rad/s", "effort": "N m"}, **_LOOP_STATE),
-    TopicSpec(EXO_MOTOR_COMMANDS, JOINT_STATE, TELEOP_RATE_HZ,
+    TopicSpec(EXO_MOTOR_COMMANDS, JOINT_STATE, COMMAND_RATE_HZ,
               "desired U-HEx actuator torques (effort); position and velocity unused",
               uhex.ACTUATOR_FULL_NAMES, {"position": "-", "velocity": "-", "effort": "N m"}, **_COMMAND),
     TopicSpec(HAND_JOINT_STATES, JOINT_STATE, STATE_RATE_HZ,
@@ -90,7 +90,7 @@ _SPECS = (
     TopicSpec(HAND_CHANNEL_STATES, JOINT_STATE, STATE_RATE_HZ,
               "the 9 SVH channels: effort is the motor current",
               svh.CHANNEL_FULL_NAMES, {"position": "rad", "velocity": "rad/s", "effort": "A"}, **_LOOP_STATE),
-    TopicSpec(HAND_COMMANDS, JOINT_STATE, TELEOP_RATE_HZ,
+    TopicSpec(HAND_COMMANDS, JOINT_STATE, COMMAND_RATE_HZ,
               "SVH channel position targets (position); names empty or the 9 channel names in any order",
               svh.CHANNEL_FULL_NAMES, {"position": "rad", "velocity": "-", "effort": "-"}, **_COMMAND),
     TopicSpec(PASSIVITY, JOINT_STATE, MONITOR_RATE_HZ,

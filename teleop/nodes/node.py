@@ -99,9 +99,9 @@ def every_n_cycles(rate_hz: float, publish_hz: float, what: str) -> int:
     return n
 
 
-#: Commands a device node accepts per second at most: twice the teleop node's default rate
-#: (1 kHz, which is also its highest), 20x a streamed command's nominal 100 Hz.
-MAX_COMMAND_RATE_HZ = 2.0 * topics.TELEOP_RATE_HZ
+#: Commands a device node accepts per second at most: twice the teleop node's highest rate
+#: (1 kHz), 20x the nominal 100 Hz.
+MAX_COMMAND_RATE_HZ = 2.0 * topics.TELEOP_MAX_RATE_HZ
 #: Commands accepted back to back before the rate budget applies.
 COMMAND_BURST = 20
 
