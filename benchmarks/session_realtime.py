@@ -86,7 +86,7 @@ def main(argv: list[str]) -> int:
         frac = overruns / cycles if cycles else float("nan")
         print(f"{node:6s} loop: {hz} Hz, {cycles} cycles, {overruns} overruns "
               f"({100 * frac:.2f} %), max period {1e3 * max_period:.2f} ms")
-        if node in ("exo", "hand") and not frac < 0.01:
+        if not frac < 0.01:
             failed = True
     lat = r["latency_ms"]
     print(f"exo sample -> hand command latency (recorded, n={lat.size}): "
@@ -94,7 +94,7 @@ def main(argv: list[str]) -> int:
     print("min observed port energy [mJ]:", r["summary"].get("min_port_energy_mj"))
     print("messages recorded:", {k.removeprefix("exograsp/"): v for k, v in sorted(r["counts"].items())})
     print(f"load average after: {os.getloadavg()[0]:.2f}")
-    print("low level < 1 % overruns:", "yes" if not failed else "NO")
+    print("every node < 1 % overruns:", "yes" if not failed else "NO")
     return 1 if failed else 0
 
 

@@ -11,6 +11,10 @@ Helpers build and unpack the three types the bus uses::
                                    json_payload(obj) / json_from_payload(data)   (bytes, one JSON value)
     geometry_msgs/msg/PoseStamped  pose_stamped(...) / pose_arrays(msg)
 
+``JointStateEncoder`` is the hot path of fixed-size JointStates (the nodes' topics, up to
+1 kHz): the CDR bytes are laid out once for fixed names and fields, and each message only
+writes its stamp and values into them (the same bytes as rosbags' serialiser, tested).
+
 Every other type of the Humble typestore works with ``encode``/``decode`` as well.
 Malformed payloads raise ``CodecError``; a node counts them in a ``RejectCounter``.
 """
@@ -20,6 +24,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import struct
 from collections import Counter
 from dataclasses import dataclass
 from functools import lru_cache
@@ -94,13 +99,18 @@ def msgdef_text(msg_type: str) -> str:
     return text
 
 
-def _stamp(stamp_s: float):
+def _sec_nanosec(stamp_s: float) -> tuple[int, int]:
     if not math.isfinite(stamp_s) or stamp_s < 0:
         raise CodecError(f"stamp_s must be a finite time >= 0 s, got {stamp_s!r}")
     sec = int(math.floor(stamp_s))
     nanosec = int(round((stamp_s - sec) * 1e9))
     if nanosec >= 1_000_000_000:
         sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    return sec, nanosec
+
+
+def _stamp(stamp_s: float):
+    sec, nanosec = _sec_nanosec(stamp_s)
     return _msg_class("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec)
 
 
@@ -140,6 +150,74 @@ def joint_state(names, position=(), velocity=(), effort=(), stamp_s: float = 0.0
     return _msg_class(JOINT_STATE)(header=_header(stamp_s, frame_id), name=names, **fields)
 
 
+_JS_FIELDS = ("position", "velocity", "effort")
+_STAMP = struct.Struct("<iI")
+
+
+class JointStateEncoder:
+    """CDR bytes of JointStates with fixed ``names`` and ``fields`` (a subset of position,
+    velocity, effort carrying one value per name; the others empty), ``frame_id`` "".
+
+    Little-endian CDR after the 4-byte encapsulation header, alignment counted from its
+    end: stamp ``int32 sec, uint32 nanosec``; each string ``uint32 length+1`` (aligned 4),
+    bytes, NUL; each sequence ``uint32 count`` (aligned 4), then float64 values aligned 8.
+    The layout is built once and checked against rosbags' bytes of a probe message (a
+    ``CodecError`` if they differ); ``encode`` writes the stamp and values into it."""
+
+    def __init__(self, names, fields=("position",)) -> None:
+        self.names = tuple(_ros_string(n, "JointState.name") for n in names)
+        unknown = set(fields) - set(_JS_FIELDS)
+        if unknown:
+            raise CodecError(f"JointStateEncoder: unknown fields {sorted(unknown)}; valid: {', '.join(_JS_FIELDS)}")
+        self.fields = tuple(f for f in _JS_FIELDS if f in fields)
+        n = len(self.names)
+        out = bytearray(b"\x00\x01\x00\x00")
+
+        def align(k: int) -> None:
+            out.extend(b"\x00" * (-(len(out) - 4) % k))
+
+        def string(text: str) -> None:
+            raw = text.encode()
+            align(4)
+            out.extend(struct.pack("<I", len(raw) + 1) + raw + b"\x00")
+
+        out.extend(bytes(8))  # stamp
+        string("")  # frame_id
+        align(4)
+        out.extend(struct.pack("<I", n))
+        for name in self.names:
+            string(name)
+        offsets = {}
+        for f in _JS_FIELDS:
+            size = n if f in self.fields else 0
+            align(4)
+            out.extend(struct.pack("<I", size))
+            if size:
+                align(8)
+                offsets[f] = len(out)
+                out.extend(bytes(8 * size))
+        self._buf = out
+        self._views = {f: np.frombuffer(out, dtype="<f8", count=n, offset=o) for f, o in offsets.items()}
+        probe = {f: np.arange(n) + 0.25 * (i + 1) for i, f in enumerate(self.fields)}
+        expected = encode(JOINT_STATE, joint_state(self.names, stamp_s=1.5, **probe))
+        if self.encode(1.5, **probe) != expected:
+            raise CodecError(f"JointStateEncoder: the CDR layout of {n} names {self.fields} differs from rosbags'")
+
+    def encode(self, stamp_s: float, position=None, velocity=None, effort=None) -> bytes:
+        """The message's bytes; each of ``fields`` must be given (len(names) numbers)."""
+        _STAMP.pack_into(self._buf, 4, *_sec_nanosec(stamp_s))
+        for f, values in (("position", position), ("velocity", velocity), ("effort", effort)):
+            view = self._views.get(f)
+            if view is None:
+                continue
+            if getattr(values, "shape", None) != view.shape:
+                values = _f64(values, f)
+                if values.shape != view.shape:
+                    raise CodecError(f"JointState.{f}: expected {view.size} values (one per name), got {values.size}")
+            view[:] = values
+        return bytes(self._buf)
+
+
 @dataclass(frozen=True)
 class JointStateArrays:
     """A JointState as plain data: names (N,), position/velocity/effort (N,) or (0,)."""
@@ -160,6 +238,60 @@ def joint_state_arrays(msg) -> JointStateArrays:
         effort=np.array(msg.effort, dtype=np.float64),
         stamp_s=stamp_seconds(msg.header),
     )
+
+
+_U32 = struct.Struct("<I")
+
+
+def decode_joint_state(data) -> JointStateArrays:
+    """``joint_state_arrays(decode(JOINT_STATE, data))`` without building the message: a
+    little-endian CDR payload is read in place (the hot path of every node's inbox); any
+    other (big endian, not CDR) takes the general decoder. ``CodecError`` for a payload that
+    is not exactly one JointState (truncated, trailing bytes, bad UTF-8)."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise CodecError(f"{JOINT_STATE!r} payload must be bytes, got {type(data).__name__}")
+    data = bytes(data)
+    if len(data) < 4 or data[:2] != b"\x00\x01":
+        return joint_state_arrays(decode(JOINT_STATE, data))
+    end = len(data)
+
+    def string(p: int) -> tuple[str, int]:
+        p += -(p - 4) % 4
+        (size,) = _U32.unpack_from(data, p)
+        if size == 0 or p + 4 + size > end:
+            raise ValueError(f"a string of {size} bytes at byte {p} does not fit")
+        if data[p + 3 + size] != 0:
+            raise ValueError(f"missing string terminator at byte {p + 3 + size}")
+        return data[p + 4:p + 3 + size].decode(), p + 4 + size
+
+    try:
+        sec, nanosec = _STAMP.unpack_from(data, 4)
+        _frame_id, p = string(12)
+        p += -(p - 4) % 4
+        (n_names,) = _U32.unpack_from(data, p)
+        p += 4
+        names = []
+        for _ in range(n_names):
+            name, p = string(p)
+            names.append(name)
+        values = []
+        for _ in _JS_FIELDS:
+            p += -(p - 4) % 4
+            (count,) = _U32.unpack_from(data, p)
+            p += 4
+            if count:
+                p += -(p - 4) % 8
+                if p + 8 * count > end:
+                    raise ValueError(f"{count} values at byte {p} do not fit")
+                values.append(np.frombuffer(data, dtype="<f8", count=count, offset=p).astype(np.float64))
+                p += 8 * count
+            else:
+                values.append(np.zeros(0))
+    except (struct.error, ValueError, UnicodeDecodeError) as exc:
+        raise CodecError(f"malformed {JOINT_STATE!r} payload ({len(data)} bytes): {type(exc).__name__}: {exc}") from None
+    if not 0 <= end - p <= 3:  # (up to 3 bytes of padding, as rosbags accepts)
+        raise CodecError(f"malformed {JOINT_STATE!r} payload ({len(data)} bytes): {end - p} trailing bytes")
+    return JointStateArrays(tuple(names), *values, stamp_s=sec + nanosec * 1e-9)
 
 
 def string_msg(text: str):

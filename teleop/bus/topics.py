@@ -44,7 +44,12 @@ OBJECT_POSE = "exograsp/sim/object_pose"
 WRIST_POSE = "exograsp/sim/wrist_pose"
 
 STATE_RATE_HZ = 200.0
+#: The command topics' nominal rate (the teleop node's default ``rate_hz``); the teleop
+#: node runs at up to ``TELEOP_MAX_RATE_HZ``.
 COMMAND_RATE_HZ = 100.0
+TELEOP_MAX_RATE_HZ = 1000.0
+#: Monitoring topics of the teleop loop (FEEDBACK, RENDERING; PASSIVITY by default).
+MONITOR_RATE_HZ = 100.0
 
 
 @dataclass(frozen=True)
@@ -92,15 +97,15 @@ _SPECS = (
     TopicSpec(HAND_COMMANDS, JOINT_STATE, COMMAND_RATE_HZ,
               "SVH channel position targets (position); names empty or the 9 channel names in any order",
               svh.CHANNEL_FULL_NAMES, {"position": "rad", "velocity": "-", "effort": "-"}, **_COMMAND),
-    TopicSpec(PASSIVITY, JOINT_STATE, COMMAND_RATE_HZ,
+    TopicSpec(PASSIVITY, JOINT_STATE, MONITOR_RATE_HZ,
               "passivity observer/controller per actuator port",
               uhex.ACTUATOR_FULL_NAMES, {"position": "J (observed energy)", "velocity": "rad/s (port velocity)",
                                          "effort": "N m s/rad (injected damping)"}, **_MONITOR),
-    TopicSpec(RENDERING, JOINT_STATE, COMMAND_RATE_HZ,
+    TopicSpec(RENDERING, JOINT_STATE, MONITOR_RATE_HZ,
               "torque rendering: null-space residual and actuator command per port",
               uhex.ACTUATOR_FULL_NAMES, {"position": "N m (rendering error)", "velocity": "-",
                                          "effort": "N m (actuator command)"}, **_MONITOR),
-    TopicSpec(FEEDBACK, JOINT_STATE, COMMAND_RATE_HZ,
+    TopicSpec(FEEDBACK, JOINT_STATE, MONITOR_RATE_HZ,
               "desired operator joint torques from force reflection",
               uhex.JOINT_FULL_NAMES, {"position": "-", "velocity": "-", "effort": "N m"}, **_MONITOR),
     TopicSpec(STATUS, STRING, 10.0,
