@@ -2,7 +2,7 @@
 
 Replays a recorded input sequence (operator joints and hand channel states of a lockstep
 glass grasp, ``tests/data/teleop_inputs.npz``; ``--capture`` records a new one) into a
-``TeleopNode`` on a ``LocalBus`` (``teleop.replay_inputs``), so the cost measured is the
+``TeleopNode`` on a ``LocalBus`` (``exograsp.replay_inputs``), so the cost measured is the
 node's own: decoding its inputs, the laws, encoding and publishing its outputs.
 
 Timings on a loaded machine: run it as ``chrt -f 30 ...`` (SCHED_FIFO, root) so other work
@@ -80,7 +80,7 @@ def main(argv: list[str]) -> int:
     if args.capture is not None:
         capture(args.capture, args.seconds, args.start)
         return 0
-    from teleop.replay_inputs import replay
+    from exograsp.replay_inputs import replay
 
     inputs = dict(np.load(args.inputs))
     n = int(round(inputs["exo_t_s"][-1] * 1000.0))

@@ -19,7 +19,7 @@ import numpy as np
 from hardware.uhex_kinematics import UHexKinematics
 from teleop.bus import topics
 from teleop.calibration import Calibration
-from teleop.replay_inputs import replay
+from exograsp.replay_inputs import replay
 from teleop.teleop_node import TeleopLaws, TeleopNode, TeleopNodeConfig
 
 DATA = Path(__file__).parent / "data"
