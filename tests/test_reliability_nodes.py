@@ -54,7 +54,7 @@ def test_hand_node_sheds_a_flood_and_counts_it():
         clock.advance_s(0.001 + (0.0005 if k % 2 else -0.0005))
         send(bus, topics.HAND_COMMANDS, [], position=np.full(9, 0.2))
     assert node.counters()["commands_shed"] == 1000 - COMMAND_BURST
-    assert MAX_COMMAND_RATE_HZ == 2 * topics.TELEOP_MAX_RATE_HZ
+    assert MAX_COMMAND_RATE_HZ == 1.25 * topics.TELEOP_MAX_RATE_HZ
 
 
 def _free_endpoint() -> str:
@@ -118,7 +118,9 @@ def test_a_20_khz_command_flood_is_shed_and_costs_the_hand_loop_no_deadline():
     """The flood's cost is measured against the same node without it: CPU time (without
     shedding a 20 kHz flood costs the node ~0.7 s of CPU per second and 29 % overruns; with
     it ~0.2 s), and overruns (on this shared 2-core machine the quiet loop itself overruns
-    several %; benchmarks/command_flood.py gives the absolute figures)."""
+    several %; benchmarks/command_flood.py gives the absolute figures). Since the nodes hand
+    the GIL over every 0.2 ms (for the 1 kHz loops' latency) a 20 kHz flood's callbacks add
+    5-6 points of overruns on a quiet machine (2-3 points before): bounded here at 8."""
     quiet, _ = _hand_node_under(0.0)
     flood, sent = _hand_node_under(20_000.0)
     c = flood["counters"]
@@ -127,7 +129,7 @@ def test_a_20_khz_command_flood_is_shed_and_costs_the_hand_loop_no_deadline():
     assert 0.95 * sent <= c["commands_received"] + c["commands_shed"] <= sent  # counted once (Zenoh may drop a few)
     assert c["commands_received"] <= MAX_COMMAND_RATE_HZ * 3.5 + COMMAND_BURST
     frac = {name: s["rate"]["overruns"] / s["rate"]["cycles"] for name, s in (("quiet", quiet), ("flood", flood))}
-    assert frac["flood"] <= frac["quiet"] + 0.05, frac
+    assert frac["flood"] <= frac["quiet"] + 0.08, frac
     assert flood["cpu_s"] - quiet["cpu_s"] < 0.4 * 2.5, (flood["cpu_s"], quiet["cpu_s"])
 
 

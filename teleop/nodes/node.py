@@ -116,9 +116,9 @@ def every_n_cycles(rate_hz: float, publish_hz: float, what: str) -> int:
     return n
 
 
-#: Commands a device node accepts per second at most: twice the teleop node's highest rate
-#: (1 kHz), 20x the nominal 100 Hz.
-MAX_COMMAND_RATE_HZ = 2.0 * topics.TELEOP_MAX_RATE_HZ
+#: Commands a device node accepts per second at most: 1.25x the teleop node's highest rate
+#: (1 kHz; a jittered 1 kHz stream is never shed), 12.5x the nominal 100 Hz.
+MAX_COMMAND_RATE_HZ = 1.25 * topics.TELEOP_MAX_RATE_HZ
 #: Commands accepted back to back before the rate budget applies.
 COMMAND_BURST = 20
 
