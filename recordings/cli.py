@@ -60,6 +60,12 @@ def register(subparsers) -> None:
     p.add_argument("--save", type=Path, metavar="OUT.rrd", help="write an .rrd file instead of opening a viewer")
     p.add_argument("--serve", action="store_true", help="serve to a web browser instead of spawning the viewer")
     p.add_argument("--force", action="store_true", help="overwrite an existing --save file")
+    p.add_argument("--start", default=None, metavar="S|eN",
+                   help="replay from S seconds after the first message, or from episode N's start (e.g. e2)")
+    p.add_argument("--end", default=None, metavar="S|eN",
+                   help="replay until S seconds after the first message, or until episode N's stop")
+    p.add_argument("--rate-hz", type=float, default=None, metavar="HZ",
+                   help="decimate each topic to at most HZ (default: every message)")
     p.set_defaults(func=_handler(_replay))
 
     p = subparsers.add_parser(
@@ -177,10 +183,11 @@ def _record(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from recordings.replay import replay
 
-    summary = replay(args.file, save=args.save, serve=args.serve, force=args.force, progress=True)
+    summary = replay(args.file, save=args.save, serve=args.serve, force=args.force, progress=True,
+                     start=args.start, end=args.end, rate_hz=args.rate_hz)
     where = args.save or ("the web viewer" if args.serve else "the Rerun viewer")
-    print(f"replayed {args.file} to {where}: {len(summary['joints_animated'])} hand joints animated, "
-          f"{len(summary['plots'])} plot groups, {summary['episodes']} episodes")
+    print(f"replayed {args.file} to {where}: {summary['messages']} messages, {len(summary['entities'])} entities, "
+          f"{len(summary['joints_animated'])} hand joints animated, {summary['episodes']} episodes")
     if args.serve:
         import time
 

@@ -170,10 +170,13 @@ class Recording:
             raise RecordingError(f"{self.path}: cannot read attachments: {exc}") from exc
 
     # -- messages -----------------------------------------------------------------------
-    def raw_messages(self, topics: Sequence[str] | None = None) -> Iterator[RawMessage]:
-        """Messages in log-time order, bytes as recorded."""
+    def raw_messages(self, topics: Sequence[str] | None = None, start_ns: int | None = None,
+                     end_ns: int | None = None) -> Iterator[RawMessage]:
+        """Messages in log-time order, bytes as recorded; only ``start_ns <= log_time < end_ns``
+        when given (read chunk by chunk: memory does not grow with the file)."""
         try:
-            for schema, channel, message in self._reader.iter_messages(topics=list(topics) if topics else None):
+            for schema, channel, message in self._reader.iter_messages(
+                    topics=list(topics) if topics else None, starting_at=start_ns, ending_before=end_ns):
                 yield RawMessage(channel.topic, schema.name, message.log_time, message.publish_time, message.data)
         except RecordingError:
             raise
@@ -184,13 +187,14 @@ class Recording:
             ) from exc
 
     def messages(
-        self, topics: Sequence[str] | None = None, progress: str | None = None
+        self, topics: Sequence[str] | None = None, progress: str | None = None,
+        start_ns: int | None = None, end_ns: int | None = None,
     ) -> Iterator[tuple[RawMessage, object]]:
         """``(raw, decoded message)`` pairs, decoded with ``teleop.bus.codec``; ``progress``: the
-        description of a tqdm bar (None: no bar)."""
+        description of a tqdm bar (None: no bar); ``start_ns``/``end_ns`` as in ``raw_messages``."""
         counts = self.message_counts
         total = sum(counts.values()) if not topics else sum(counts.get(t, 0) for t in topics)
-        for raw in tqdm(self.raw_messages(topics), total=total, desc=progress, unit="msg",
+        for raw in tqdm(self.raw_messages(topics, start_ns, end_ns), total=total, desc=progress, unit="msg",
                         disable=progress is None, leave=False):
             try:
                 yield raw, codec.decode(raw.msg_type, raw.data)

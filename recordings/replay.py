@@ -1,243 +1,86 @@
-"""Replay a recording in Rerun: the hand animated by its recorded joints, plus plots.
+"""Replay a recording in Rerun, streamed chunk by chunk through ``recordings.view.View``.
 
-Timeline ``session_time``: seconds from the recording's first message (receive clock).
-Entities:
-
-- ``hand/...``: the SVH model from the recording's ``hand.urdf`` attachment (static
-  geometry), animated by one ``Transform3D`` per joint and message
-  (``hand/joint_transforms/<joint>``, from ``UrdfJoint.compute_transform_columns``).
-- ``world/object``, ``world/wrist``: the simulated object and wrist poses (with a stand-in
-  sphere or cylinder from the ``object`` metadata at ``world/object/shape``); the hand's
-  root link hangs under ``world/wrist`` (``hand/mount``), so hand and object share the world.
-- ``plots/hand/q_rad|tau_nm/<joint>``, ``plots/hand/current_a/<channel>``,
-  ``plots/operator/q_rad/<joint>``, ``plots/exo/tau_nm/<actuator>``,
-  ``plots/passivity/energy_j|damping/<port>``, ``plots/rendering/error_nm/<port>``,
-  ``plots/timing/period_ms|latency_ms/<topic>`` (receive period; receive minus header stamp),
-  ``plots/status/<node>/<field>``: the numbers of the teleop node's JSON status (loop rate,
-  overruns, compute time, command latency percentiles, watchdog ages).
-- ``episodes``: a text log of every session event; ``plots/episode/active`` is the episode
-  index + 1 while one is open, else 0.
+The recording is read in log-time order (``Recording.messages``) and every message is fed to
+the same ``View`` as the live view uses, so what is drawn is defined in one place
+(``recordings/view.py`` lists the entities). Memory stays flat: the reader holds one MCAP
+chunk and the view at most ``chunk_rows`` buffered rows. ``start``/``end`` replay part of
+the recording: seconds from its first message (``"12.5"``) or an episode index (``"e2"``:
+that episode's start for ``start``, its stop for ``end``). Timeline ``session_time`` stays
+seconds from the recording's first message either way.
 """
 
 from __future__ import annotations
 
 import logging
-import tempfile
 from pathlib import Path
 from urllib.parse import quote
-
-import numpy as np
 
 from recordings.errors import RecordingError
 from recordings.mcap_writer import URDF_ATTACHMENT, ensure_new_output
 from recordings.reader import Recording
-from scipy.spatial.transform import Rotation
-from teleop.bus import topics as T
-import json
-from recordings.episodes import load_episodes
+from recordings.view import VIEW_TOPICS, View
 
 log = logging.getLogger(__name__)
 
-TIMELINE = "session_time"
 WEB_PORT = 9090
 
 
-def _short(name: str) -> str:
-    for prefix in ("Right_Hand_", "Left_Hand_", "UHEx_"):
-        if name.startswith(prefix):
-            return name[len(prefix):]
-    return name
+def resolve_time(rec: Recording, value: str | float | None, *, end: bool) -> int | None:
+    """``value`` (seconds from the first message, or ``e<N>``: episode N) → log time [ns]."""
+    if value is None:
+        return None
+    text = str(value).strip()
+    if text[:1].lower() == "e":
+        try:
+            index = int(text[1:])
+        except ValueError:
+            raise RecordingError(f"--{'end' if end else 'start'} {text!r}: expected seconds (12.5) "
+                                 "or an episode index (e2)") from None
+        episodes = {ep.index: ep for ep in rec.episodes()}
+        if index not in episodes:
+            raise RecordingError(f"{rec.path}: no episode {index}; episodes: {sorted(episodes) or 'none'}")
+        ep = episodes[index]
+        return (ep.stop_ns if ep.stop_ns is not None else rec.end_ns) + 1 if end else ep.start_ns
+    try:
+        t_s = float(text)
+    except ValueError:
+        raise RecordingError(f"--{'end' if end else 'start'} {text!r}: expected seconds (12.5) "
+                             "or an episode index (e2)") from None
+    return rec.start_ns + int(round(t_s * 1e9))
 
 
-def _send_scalars(rr, stream, entity: str, t_s: np.ndarray, values: np.ndarray) -> None:
-    ok = np.isfinite(values)
-    if ok.any():
-        rr.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=t_s[ok])],
-                        columns=rr.Scalars.columns(scalars=values[ok]), recording=stream)
-
-
-def _attach_to_wrist(rr, stream, tree) -> None:
-    """Hang the URDF's root link under the recorded wrist (flange) pose ``world/wrist``:
-    T_wrist_root = inverse(T_root_flange) when the root has a fixed ``*_flange`` child,
-    else identity. Frame ids follow Rerun's implicit ``tf#/<entity path>`` frames."""
-    root = tree.root_link().name
-    t_root_flange, q_xyzw = np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])
-    for joint in tree.joints():
-        if joint.parent_link == root and joint.child_link.endswith("_flange") and joint.joint_type == "fixed":
-            t_root_flange = np.array(joint.origin_xyz, dtype=float)
-            q_xyzw = Rotation.from_euler("xyz", joint.origin_rpy).as_quat()
-            break
-    r_inv = Rotation.from_quat(q_xyzw).inv()
-    stream.log("hand/mount", rr.Transform3D(translation=-r_inv.apply(t_root_flange), quaternion=r_inv.as_quat(),
-                                            parent_frame="tf#/world/wrist", child_frame=root), static=True)
-
-
-def _log_hand_model(rr, stream, rec: Recording, series, at_wrist: bool) -> list[str]:
-    """Log the URDF and its joint transforms; returns the joints animated."""
-    from rerun.urdf import UrdfTree
-
+def log_recording(rec: Recording, stream, progress: bool = False, start=None, end=None,
+                  rate_hz: float | None = None, chunk_rows: int = 20_000) -> dict:
+    """Stream ``rec`` (optionally its ``[start, end)`` part) to the Rerun ``stream``; returns a
+    summary: the entities drawn, hand joints animated, messages fed, episodes."""
+    start_ns, end_ns = resolve_time(rec, start, end=False), resolve_time(rec, end, end=True)
+    if start_ns is not None and end_ns is not None and end_ns <= start_ns:
+        raise RecordingError(f"--end must come after --start (got {start} .. {end})")
     urdf = rec.attachments().get(URDF_ATTACHMENT)
     if urdf is None:
         log.warning("%s has no %s attachment: replay without the hand model", rec.path, URDF_ATTACHMENT)
-        return []
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / URDF_ATTACHMENT
-        path.write_bytes(urdf)
-        try:
-            tree = UrdfTree.from_file_path(path, entity_path_prefix="hand")
-            tree.log_urdf_to_recording(stream)
-        except Exception as exc:
-            raise RecordingError(f"{rec.path}: the {URDF_ATTACHMENT} attachment is not a usable URDF: {exc}") from exc
-    if at_wrist:
-        _attach_to_wrist(rr, stream, tree)
-    if series is None:
-        return []
-    t_s = (series.log_time_ns - rec.start_ns) * 1e-9
-    animated = []
-    for j, name in enumerate(series.names):
-        joint = tree.get_joint_by_name(name)
-        if joint is None:
-            log.warning("joint %s of the recording is not in the URDF: not animated", name)
-            continue
-        cols = joint.compute_transform_columns(series.position[:, j].tolist(), clamp=False)
-        rr.send_columns(f"hand/joint_transforms/{name}", indexes=[rr.TimeColumn(TIMELINE, duration=t_s)],
-                        columns=cols, recording=stream)
-        animated.append(name)
-    return animated
-
-
-def _log_pose(rr, stream, rec: Recording, topic: str, entity: str) -> bool:
-    t_ns, pos, quat = rec.pose_series(topic)
-    if not len(t_ns):
-        return False
-    t_s = (t_ns - rec.start_ns) * 1e-9
-    xyzw = np.column_stack([quat[:, 1:], quat[:, :1]])
-    rr.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=t_s)],
-                    columns=rr.Transform3D.columns(translation=pos, quaternion=xyzw), recording=stream)
-    stream.log(f"{entity}/axes", rr.TransformAxes3D(0.05), static=True)
-    return True
-
-
-def _object_shape(rr, params: dict):
-    """A stand-in shape of the recorded object in its frame (origin at its bottom centre, z
-    up) from its metadata: a sphere (``radius_m``), a glass (``height_m``, diameters), else None."""
     try:
-        if "radius_m" in params:
-            r = float(params["radius_m"])
-            return rr.Ellipsoids3D(half_sizes=[[r, r, r]], centers=[[0, 0, r]], fill_mode="solid")
-        if "height_m" in params:
-            h = float(params["height_m"])
-            d = [float(params.get(k, 0.07)) for k in ("top_diameter_m", "bottom_diameter_m")]
-            return rr.Cylinders3D(lengths=[h], radii=[sum(d) / 4], centers=[[0, 0, h / 2]])
-    except (TypeError, ValueError):
-        log.warning("object metadata %s has non-numeric sizes: no object shape in the replay", params)
-    return None
-
-
-def log_recording(rec: Recording, stream, progress: bool = False) -> dict:
-    """Log everything of ``rec`` to the Rerun ``stream``; returns a summary of what was logged."""
-    import rerun as rr
-
-    plots = {
-        T.HAND_JOINT_STATES: [("position", "plots/hand/q_rad"), ("effort", "plots/hand/tau_nm")],
-        T.HAND_CHANNEL_STATES: [("effort", "plots/hand/current_a")],
-        T.EXO_JOINT_STATES: [("position", "plots/operator/q_rad")],
-        T.EXO_MOTOR_STATES: [("effort", "plots/exo/tau_nm")],
-        T.PASSIVITY: [("position", "plots/passivity/energy_j"), ("effort", "plots/passivity/damping")],
-        T.RENDERING: [("position", "plots/rendering/error_nm")],
-    }
-    timing = [T.HAND_CHANNEL_STATES, T.HAND_COMMANDS, T.EXO_JOINT_STATES, T.EXO_MOTOR_COMMANDS]
-    series = rec.joint_state_series(sorted(set(plots) | set(timing)), progress="replay" if progress else None)
-    at_wrist = T.WRIST_POSE in rec.channels
-    summary = {"joints_animated": _log_hand_model(rr, stream, rec, series.get(T.HAND_JOINT_STATES), at_wrist),
-               "plots": []}
-    for topic, fields in plots.items():
-        s = series.get(topic)
-        if s is None:
-            continue
-        t_s = (s.log_time_ns - rec.start_ns) * 1e-9
-        for field, base in fields:
-            values = getattr(s, field)
-            for j, name in enumerate(s.names):
-                _send_scalars(rr, stream, f"{base}/{_short(name)}", t_s, values[:, j])
-            summary["plots"].append(base)
-    for topic in timing:
-        s = series.get(topic)
-        if s is None or len(s.log_time_ns) < 2:
-            continue
-        short = topic.removeprefix("exograsp/").replace("/", "_")
-        t_s = (s.log_time_ns - rec.start_ns) * 1e-9
-        _send_scalars(rr, stream, f"plots/timing/period_ms/{short}", t_s[1:], np.diff(s.log_time_ns) * 1e-6)
-        latency_ms = (s.log_time_ns - np.round(s.stamp_s * 1e9).astype(np.int64)) * 1e-6
-        _send_scalars(rr, stream, f"plots/timing/latency_ms/{short}", t_s, latency_ms)
-        summary["plots"].append(f"plots/timing/{short}")
-    summary["status"] = _log_status(rr, stream, rec, T.STATUS)
-    summary["object"] = _log_pose(rr, stream, rec, T.OBJECT_POSE, "world/object")
-    shape = _object_shape(rr, rec.metadata_values("object"))
-    if summary["object"] and shape is not None:
-        stream.log("world/object/shape", shape, static=True)
-    summary["wrist"] = _log_pose(rr, stream, rec, T.WRIST_POSE, "world/wrist")
-    summary["episodes"] = _log_episodes(rr, stream, rec)
-    return summary
-
-
-def _numeric_leaves(obj, prefix: str = ""):
-    """``(path, number)`` for every numeric leaf of nested dicts (lists and bools skipped)."""
-    if isinstance(obj, dict):
-        for key, value in obj.items():
-            yield from _numeric_leaves(value, f"{prefix}/{key}" if prefix else str(key))
-    elif isinstance(obj, (int, float)) and not isinstance(obj, bool):
-        yield prefix, float(obj)
-
-
-def _log_status(rr, stream, rec: Recording, topic: str) -> list[str]:
-    """Plot the numeric fields of the JSON STATUS messages (loop rate, overruns, compute and
-    latency statistics, watchdog ages) at ``plots/status/<node>/<field>``."""
-    series: dict[str, tuple[list, list]] = {}
-    skipped = 0
-    for raw, msg in rec.messages([topic]) if topic in rec.channels else ():
-        try:
-            status = json.loads(msg.data)
-        except ValueError:
-            status = None
-        if not isinstance(status, dict):
-            skipped += 1
-            continue
-        node = str(status.get("node", "teleop"))
-        for path, value in _numeric_leaves(status):
-            if path not in ("stamp_s", "cycles"):
-                t, v = series.setdefault(f"plots/status/{node}/{path}", ([], []))
-                t.append((raw.log_time_ns - rec.start_ns) * 1e-9)
-                v.append(value)
-    if skipped:
-        log.warning("%s: %d %s messages are not JSON objects: not plotted", rec.path, skipped, topic)
-    for entity, (t, v) in series.items():
-        _send_scalars(rr, stream, entity, np.array(t), np.array(v))
-    return sorted(series)
-
-
-def _log_episodes(rr, stream, rec: Recording) -> int:
-    events = rec.events()
-    for event in events:
-        stream.set_time(TIMELINE, duration=(event["log_time_ns"] - rec.start_ns) * 1e-9)
-        text = ", ".join(f"{k}={v}" for k, v in event.items() if k not in ("kind", "log_time_ns"))
-        stream.log("episodes", rr.TextLog(f"{event.get('kind')}: {text}", level="INFO"))
-    episodes = load_episodes(rec, events)
-    t, v = [], []
-    for ep in episodes:
-        stop = ep.stop_ns if ep.stop_ns is not None else rec.end_ns
-        t += [ep.start_ns, stop]
-        v += [ep.index + 1.0, 0.0]
-        for mark in ep.stable_ns:
-            stream.set_time(TIMELINE, duration=(mark - rec.start_ns) * 1e-9)
-            stream.log("episodes/stable_grasps", rr.TextLog(f"stable grasp: episode {ep.index} ({ep.label})"))
-    if t:
-        _send_scalars(rr, stream, "plots/episode/active", (np.array(t) - rec.start_ns) * 1e-9, np.array(v))
-    return len(episodes)
+        view = View(stream, start_ns=rec.start_ns, urdf=urdf, object_params=rec.metadata_values("object"),
+                    rate_hz=rate_hz, chunk_rows=chunk_rows)
+    except RecordingError:
+        raise
+    except Exception as exc:
+        raise RecordingError(f"{rec.path}: the {URDF_ATTACHMENT} attachment is not a usable URDF: {exc}") from exc
+    wanted = [t for t in VIEW_TOPICS if t in rec.channels]
+    fed = 0
+    for raw, msg in rec.messages(wanted, "replay" if progress else None, start_ns=start_ns, end_ns=end_ns):
+        if view.wants(raw.topic, raw.log_time_ns):
+            view.feed(raw.topic, raw.log_time_ns, msg)
+            fed += 1
+    view.flush()
+    joints = sorted(e.removeprefix("hand/joint_transforms/") for e in view.entities
+                    if e.startswith("hand/joint_transforms/"))
+    return {"entities": sorted(view.entities), "joints_animated": joints, "messages": fed,
+            "episodes": len(rec.episodes())}
 
 
 def replay(path: str | Path, save: str | Path | None = None, serve: bool = False, *, force: bool = False,
-           progress: bool = False) -> dict:
+           progress: bool = False, start=None, end=None, rate_hz: float | None = None) -> dict:
     """Replay ``path``: into ``save`` (.rrd), else served to a browser (``serve``: the
     summary's ``viewer_url``; the server lives as long as this process), else a spawned
     viewer. Returns the summary of ``log_recording``."""
@@ -253,7 +96,13 @@ def replay(path: str | Path, save: str | Path | None = None, serve: bool = False
             viewer_url = f"http://127.0.0.1:{WEB_PORT}/?url={quote(grpc_url, safe='')}"
         else:
             stream.spawn()
-        summary = log_recording(rec, stream, progress)
+        try:
+            summary = log_recording(rec, stream, progress, start, end, rate_hz)
+        except BaseException:
+            if save is not None:
+                stream.disconnect()
+                Path(save).unlink(missing_ok=True)
+            raise
         if serve and save is None:
             summary["viewer_url"] = viewer_url
         stream.flush()

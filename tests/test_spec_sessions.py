@@ -107,7 +107,7 @@ def test_a_session_runs_again_from_its_spec_file(tmp_path, calibration_dir):
                                       b.joint_states(topics.EXO_JOINT_STATES).position)  # the same session
         import rerun as rr
 
-        from recordings.replay import _object_shape
+        from recordings.view import object_shape as _object_shape
 
         shape = _object_shape(rr, a.metadata_values("object"))  # the replay draws the recorded glass
         assert isinstance(shape, rr.Cylinders3D)
