@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "exograsp.session_cli",
     "exograsp.emulate_cli",
     "recordings.cli",
+    "recordings.live_view",
     "sim_backend.cli",
     "learning.cli",
 )

@@ -123,7 +123,8 @@ class RealtimeSession:
     by the printed instructions)."""
 
     def __init__(self, spec: SessionSpec, *, out_dir: str | Path = "sessions", session_id: str,
-                 python: str = sys.executable, status_stream=sys.stderr, calibrate=None) -> None:
+                 python: str = sys.executable, status_stream=sys.stderr, calibrate=None,
+                 view_args: list[str] | None = None) -> None:
         self.spec = spec
         self.session_id = session_id
         self.paths = session_paths(out_dir, session_id)
@@ -136,6 +137,7 @@ class RealtimeSession:
         self.status_stream = status_stream
         self.children: dict[str, Child] = {}
         self._calibrate = calibrate
+        self._view_args = view_args  # 'exograsp view' options (--save FILE / --serve / none: spawn)
 
     def _spawn(self, name: str, spec_path: Path, argv: list[str] | None = None) -> Child:
         p, low = self.spec.process, ("exo", "hand")
@@ -225,6 +227,11 @@ class RealtimeSession:
                     if spec.recorder.attach_urdf:
                         argv += ["--urdf", str(urdf_path())]
                     self.children["recorder"] = Child("recorder", argv, self.paths.logs)
+                if self._view_args is not None:  # a plain subscriber: nobody waits for it
+                    meta = write_metadata_toml(self.paths.metadata, session_metadata(spec, calibration))
+                    self.children["view"] = Child("view", [*self._exograsp, "view", *self._view_args, "--metadata",
+                                                           str(meta), "--connect", self._hub, "--listen",
+                                                           "tcp/127.0.0.1:0"], self.paths.logs)
                 self._start(ready, ["hand", "exo"], spec_path)
                 self._start(ready, ["teleop"], spec_path)
                 if spec.recorder.enabled:
@@ -247,7 +254,7 @@ class RealtimeSession:
                         next_line = t_s + (0.5 if tty else 2.0)
                     time.sleep(0.1)
             finally:
-                for name in ("teleop", "exo", "hand", "recorder"):
+                for name in ("teleop", "exo", "hand", "recorder", "view"):
                     if name in self.children:
                         self.children[name].stop()
             if tty:

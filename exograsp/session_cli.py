@@ -44,6 +44,11 @@ def register(subparsers) -> None:
                    help="where OUT/<id>.mcap, OUT/<id>.spec.toml and the node logs OUT/<id>.logs go (sessions/)")
     p.add_argument("--json", action="store_true", help="print the final summary as one JSON line")
     add_spec_arguments(p)
+    v = p.add_argument_group("live view (a separate 'exograsp view' process on the bus, real-time sessions)")
+    v = v.add_mutually_exclusive_group()
+    v.add_argument("--view", action="store_true", help="spawn the Rerun viewer with the live view")
+    v.add_argument("--view-serve", action="store_true", help="serve the live view to a web browser")
+    v.add_argument("--view-save", type=Path, default=None, metavar="FILE.rrd", help="write the live view to FILE.rrd")
     g = p.add_argument_group("shorthands (each is one --set)")
     g.add_argument("--sim", action="store_true", help="simulated devices: exo.driver and hand.driver = sim (default)")
     g.add_argument("--exo", default=None, metavar="DRIVER", help="exo.driver")
@@ -96,6 +101,9 @@ def run_session(args) -> int:
 
     try:
         spec = spec_from_args(args)  # every error in the spec is found here, before any process starts
+        if args.lockstep and view_args(args) is not None:
+            raise TeleopError("--view/--view-serve/--view-save need a real-time session (drop --lockstep); "
+                              "replay a lockstep recording with 'exograsp replay' instead")
         recording = _run_lockstep(args, spec) if args.lockstep else _run_realtime(args, spec)
     except TeleopError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -137,6 +145,15 @@ def _run_lockstep(args, spec) -> Path | None:
     return paths.recording if spec.recorder.enabled else None
 
 
+def view_args(args) -> list[str] | None:
+    """The 'exograsp view' options of --view / --view-serve / --view-save (None: no view)."""
+    if getattr(args, "view_save", None) is not None:
+        return ["--save", str(args.view_save)]
+    if getattr(args, "view_serve", False):
+        return ["--serve"]
+    return [] if getattr(args, "view", False) else None
+
+
 def _run_realtime(args, spec) -> Path | None:
     from exograsp.session import RealtimeSession
     from exograsp.sim_scenario import virtual_calibration
@@ -144,7 +161,8 @@ def _run_realtime(args, spec) -> Path | None:
     from recordings.recorder import new_session_id
 
     session = RealtimeSession(spec, out_dir=args.out, session_id=new_session_id(),
-                              calibrate=virtual_calibration if spec.exo.driver == "sim" else None)
+                              calibrate=virtual_calibration if spec.exo.driver == "sim" else None,
+                              view_args=view_args(args))
     result = session.run()
     print_summary({**realtime_summary(result), "spec": str(result.spec_path)}, as_json=args.json)
     return result.recording

@@ -1,0 +1,41 @@
+"""The live view: ``exograsp session --view-save`` runs ``exograsp view`` beside the nodes and
+its stream is a valid .rrd holding every entity group the view draws."""
+
+from __future__ import annotations
+
+import sys
+import subprocess
+
+import pytest
+
+from tests.test_replay import entity_rows
+from tests.test_recorder import rerun_cli
+from tests.test_session import calibration_dir  # noqa: F401  (fixture)
+
+pytestmark = pytest.mark.slow
+
+
+def test_session_view_save_streams_every_entity(tmp_path, calibration_dir):  # noqa: F811
+    rrd = tmp_path / "live.rrd"
+    out = subprocess.run(
+        [sys.executable, "-m", "exograsp", "session", "--sim", "--duration", "6", "--object", "sphere",
+         "--calibration-dir", str(calibration_dir), "--out", str(tmp_path), "--view-save", str(rrd), "--json"],
+        capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stdout + out.stderr
+    verify = rerun_cli("rrd", "verify", str(rrd))
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    rows = entity_rows(rrd)
+    expected = ["/hand/joint_transforms/Right_Hand_j3", "/world/object", "/world/wrist", "/world/object/shape",
+                "/plots/fingers/thumb/measured/Thumb_Flexion", "/plots/fingers/thumb/commanded/Thumb_Flexion",
+                "/plots/contact_currents/Pinky", "/plots/torques/reflected/Index_MCP_Flexion",
+                "/plots/torques/actuator/Index_Actuator", "/plots/passivity/Thumb_Actuator/energy_j",
+                "/plots/passivity/Thumb_Actuator/damping", "/plots/timing/rate_hz/hand_channel_states",
+                "/plots/timing/latency_ms/hand_commands", "/plots/operator/q_rad/Index_MCP_Flexion",
+                "/episodes", "/plots/episode/active"]
+    missing = [e for e in expected if not rows.get(e)]
+    assert not missing, (missing, sorted(rows))
+    assert any(e.startswith("/plots/status/") for e in rows)
+    assert any(e.startswith("/hand/") and "visual" in e for e in rows) or any("svh" in e for e in rows)
+    # decimated to 30 Hz: a 200 Hz topic gives at most ~30 rows a second of the session
+    assert rows["/plots/contact_currents/Pinky"] <= 31 * 6
+    assert any(e.startswith("/container/") for e in rows)  # the blueprint was sent
