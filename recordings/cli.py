@@ -81,6 +81,10 @@ def register(subparsers) -> None:
     p.add_argument("--max-age", type=float, default=0.1, metavar="S",
                    help="refuse marks whose newest hand state is older than S seconds (default 0.1)")
     p.add_argument("--force", action="store_true", help="overwrite an existing export in DIR")
+    p.add_argument("--format", choices=("grasps", "lerobot"), default="grasps",
+                   help="grasps: one Parquet row per stable grasp (default); lerobot: a LeRobot v3 dataset of "
+                        "whole episodes (docs/recordings.md)")
+    p.add_argument("--fps", type=float, default=30.0, help="frame rate of --format lerobot (default 30)")
     p.set_defaults(func=_handler(_export))
 
     rec = subparsers.add_parser("recordings", help="list, inspect, label, trim and repair recordings")
@@ -205,6 +209,13 @@ def _export(args: argparse.Namespace) -> int:
 
     from recordings.export import ExportFilter, export
 
+    if args.format == "lerobot":
+        from recordings.lerobot_export import export_lerobot
+
+        info = export_lerobot(args.sessions, args.out, args.fps, force=args.force)
+        print(f"wrote a LeRobot {info['codebase_version']} dataset to {args.out}: {info['total_episodes']} episodes, "
+              f"{info['total_frames']} frames at {info['fps']} fps, {info['total_tasks']} tasks")
+        return 0
     path = export(args.sessions, args.out, ExportFilter(args.label, args.outcome, args.max_age), force=args.force)
     print(f"wrote {pq.read_metadata(path).num_rows} stable grasps to {path} (card: {path.parent / 'DATASET.md'})")
     return 0
