@@ -94,6 +94,7 @@ def live_view(bus, view: View, *, duration_s: float | None = None, flush_s: floa
 def run(args: argparse.Namespace) -> int:
     import rerun as rr
 
+    from recordings.operator_view import OperatorHand
     from sim_backend.svh_model import urdf_path
     from teleop.bus.transport import ZenohBus
 
@@ -108,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         stream.spawn()
     view = View(stream, start_ns=time.time_ns(), urdf=Path(args.urdf or urdf_path()).read_bytes(),
-                object_params=_object_params(args.metadata), rate_hz=args.rate_hz)
+                object_params=_object_params(args.metadata), rate_hz=args.rate_hz,
+                operator=OperatorHand(stream, rate_hz=args.rate_hz))
     with ZenohBus(bus_config_from_args(args)) as bus:
         print(json.dumps({"node": "view", "event": "ready"}), flush=True)
         counters = live_view(bus, view, duration_s=args.duration)

@@ -18,7 +18,9 @@ from urllib.parse import quote
 from recordings.errors import RecordingError
 from recordings.mcap_writer import URDF_ATTACHMENT, ensure_new_output
 from recordings.reader import Recording
+from recordings.operator_view import OperatorHand
 from recordings.view import VIEW_TOPICS, View
+from teleop.bus import topics as T
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +63,8 @@ def log_recording(rec: Recording, stream, progress: bool = False, start=None, en
         log.warning("%s has no %s attachment: replay without the hand model", rec.path, URDF_ATTACHMENT)
     try:
         view = View(stream, start_ns=rec.start_ns, urdf=urdf, object_params=rec.metadata_values("object"),
-                    rate_hz=rate_hz, chunk_rows=chunk_rows)
+                    rate_hz=rate_hz, chunk_rows=chunk_rows,
+                    operator=OperatorHand(stream) if T.EXO_JOINT_STATES in rec.channels else None)
     except RecordingError:
         raise
     except Exception as exc:

@@ -31,7 +31,8 @@ def test_session_view_save_streams_every_entity(tmp_path, calibration_dir):  # n
                 "/plots/torques/actuator/Index_Actuator", "/plots/passivity/Thumb_Actuator/energy_j",
                 "/plots/passivity/Thumb_Actuator/damping", "/plots/timing/rate_hz/hand_channel_states",
                 "/plots/timing/latency_ms/hand_commands", "/plots/operator/q_rad/Index_MCP_Flexion",
-                "/episodes", "/plots/episode/active"]
+                "/episodes", "/plots/episode/active", "/operator/joint_transforms/UHEx_Index_PIP_Flexion",
+                "/operator/linkage/Index", "/operator/linkage/Thumb/torque"]
     missing = [e for e in expected if not rows.get(e)]
     assert not missing, (missing, sorted(rows))
     assert any(e.startswith("/plots/status/") for e in rows)

@@ -13,6 +13,7 @@ from recordings.reader import Recording
 from recordings.replay import replay
 from sim_backend.svh_model import urdf_path
 from teleop.bus import topics
+from hardware import uhex
 from tests.test_recorder import record_lockstep, rerun_cli
 
 
@@ -64,6 +65,10 @@ def test_replay_saves_a_verified_rrd_with_hand_plots_and_markers(recording, tmp_
     assert rows["/episodes"] == n[topics.EVENTS] == 5
     assert rows["/episodes/stable_grasps"] == 1
     assert rows["/plots/episode/active"] == 4  # two episodes, a start and a stop each
+    for name in uhex.JOINT_FULL_NAMES:  # the operator's hand animated at every exo joint state
+        assert rows[f"/operator/joint_transforms/{name}"] == n[topics.EXO_JOINT_STATES]
+    assert 55 <= rows["/operator/linkage/Index"] <= 62  # the linkage drawn at 30 Hz for 2 s
+    assert 55 <= rows["/operator/linkage/Index/torque"] <= 62
     assert any(e.startswith("/container/") for e in rows) and any(e.startswith("/view/") for e in rows)  # blueprint
 
 
