@@ -22,6 +22,7 @@ from exograsp.spec_io import driver_options_class, spec_to_dict
 from hardware import uhex
 from hardware.uhex_kinematics import UHexKinematics
 from sim_backend.errors import SimError
+from sim_backend.objects import make_object
 from teleop.calibration import Calibration
 from teleop.nodes import ExoNode, ExoNodeConfig, HandNode, HandNodeConfig
 from teleop.nodes.node import Node, every_n_cycles
@@ -66,7 +67,7 @@ class Built:
             if name == "exo" and self.operator_events is not None:
                 op = self.operator_events.operator
                 c["operator"] = {"program": getattr(op.program, "name", None), "seed": getattr(op.program, "seed", None)}
-            if name == "hand" and hasattr(node.driver, "obj"):
+            if name == "hand" and getattr(node.driver, "obj", None) is not None:
                 c["object"] = {"name": node.driver.obj.name, **spec_to_dict(dict(node.driver.obj.params))}
             if name == "teleop":
                 laws = node.laws
@@ -88,19 +89,32 @@ class Built:
             self.operator_events.close()
 
 
-def build_nodes(spec: SessionSpec, bus, clock, only=NODE_NAMES, calibration: Calibration | None = None) -> Built:
+@dataclass(frozen=True)
+class SceneOverride:
+    """What a session spec cannot name: ``obj`` a ``SimObject`` on the table (None: the
+    spec's), ``offset_hand_m`` its grasp offset (None: the spec object's), ``operator`` a
+    ``VirtualOperator`` (None: the spec's program)."""
+
+    obj: object = None
+    offset_hand_m: tuple | None = None
+    operator: object = None
+
+
+def build_nodes(spec: SessionSpec, bus, clock, only=NODE_NAMES, calibration: Calibration | None = None,
+                scene=None) -> Built:
     """The nodes ``only`` of ``spec`` on ``bus`` and ``clock`` (see the module docstring).
     ``calibration``: the operator's ranges (default: read from the operator's file; the
-    nominal ranges, with a warning, when there is none)."""
+    nominal ranges, with a warning, when there is none). ``scene``: a ``SceneOverride``
+    (another object and operator than the spec can name, e.g. generated instances)."""
     unknown = [n for n in only if n not in NODE_NAMES]
     if unknown:
         raise SpecError(f"no node named {unknown[0]!r}; nodes: {', '.join(NODE_NAMES)}")
     built = Built()
     try:
         if "exo" in only:
-            _build_exo(spec, bus, clock, built)
+            _build_exo(spec, bus, clock, built, scene)
         if "hand" in only:
-            _build_hand(spec, bus, clock, built)
+            _build_hand(spec, bus, clock, built, scene)
         if "teleop" in only:
             built.nodes["teleop"] = _build_teleop(spec, bus, clock, calibration)
     except BaseException:
@@ -125,27 +139,39 @@ def _driver(kind: str, spec: SessionSpec, clock, **extra):
         raise SpecError(f"{kind} driver {s.driver!r}: {type(exc).__name__}: {exc}") from exc
 
 
-def _build_exo(spec: SessionSpec, bus, clock, built: Built) -> None:
+def _build_exo(spec: SessionSpec, bus, clock, built: Built, scene=None) -> None:
     e, p = spec.exo, spec.teleop.passivity
     extra = {}
     if e.driver == "sim":
         if e.options.program:
             raise SpecError("exo.options.program: the session's program is scenario.program; leave this empty")
-        extra["operator"] = sim_scenario.seeded_operator(spec.scenario.program, spec.session.seed)
+        extra["operator"] = (scene.operator if scene is not None and scene.operator is not None
+                             else sim_scenario.seeded_operator(spec.scenario.program, spec.session.seed))
     driver = _driver("exo", spec, clock, **extra)
     every = every_n_cycles(e.rate_hz, p.publish_hz, "teleop.passivity.publish_hz")
     built.port = PassivityPort(PassivityController(1.0 / e.rate_hz, uhex.N_ACTUATORS, p.law_config()), bus, clock, every)
-    built.nodes["exo"] = ExoNode(driver, bus, clock, base_config(e, ExoNodeConfig), port_controller=built.port)
+    built.nodes["exo"] = ExoNode(driver, bus, clock, base_config(e, ExoNodeConfig), port_controller=built.port,
+                                 limits=e.limits)
     built.operator_events = sim_scenario.OperatorEvents.for_driver(driver, bus, clock)
     if built.operator_events is not None:
         built.extras.append(built.operator_events.poll)
 
 
-def _build_hand(spec: SessionSpec, bus, clock, built: Built) -> None:
+def _build_hand(spec: SessionSpec, bus, clock, built: Built, scene=None) -> None:
     h = spec.hand
-    if h.driver == "sim":
+    if h.driver == "sim" and spec.scenario.object.name == "none":  # free air: the scene's wrist, no object
+        driver = _driver("hand", spec, clock, obj=None)
+    elif h.driver == "sim" and not spec.scenario.wrist_approach:
         try:
-            approach = sim_scenario.WristApproach.for_object(spec.scenario.object, clock, spec.scenario.approach_s)
+            obj = make_object(spec.scenario.object.name, **spec.scenario.object.params())
+        except SimError as exc:
+            raise SpecError(f"scenario.object: {exc}") from None
+        driver = _driver("hand", spec, clock, obj=obj)
+    elif h.driver == "sim":
+        try:
+            own = {} if scene is None else {"obj": scene.obj, "offset_hand_m": scene.offset_hand_m}
+            approach = sim_scenario.WristApproach.for_object(spec.scenario.object, clock, spec.scenario.approach_s,
+                                                             **own)
         except SimError as exc:  # e.g. a mesh file that cannot be read
             raise SpecError(f"scenario.object: {exc}") from None
         spec = replace(spec, hand=replace(h, options=approach.hand_config(h.options)))
@@ -154,7 +180,7 @@ def _build_hand(spec: SessionSpec, bus, clock, built: Built) -> None:
         built.extras.insert(0, approach)
     else:
         driver = _driver("hand", spec, clock)
-    built.nodes["hand"] = HandNode(driver, bus, clock, base_config(h, HandNodeConfig))
+    built.nodes["hand"] = HandNode(driver, bus, clock, base_config(h, HandNodeConfig), limits=h.limits)
 
 
 def _build_teleop(spec: SessionSpec, bus, clock, calibration: Calibration | None) -> TeleopNode:

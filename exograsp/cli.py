@@ -23,6 +23,11 @@ COMMAND_MODULES: tuple[str, ...] = (
     "recordings.live_view",
     "sim_backend.cli",
     "learning.cli",
+    "exograsp.secure",
+    "learning.synergy_cli",
+    "exograsp.demos_cli",
+    "exograsp.bench",
+    "exograsp.experiment.cli",
 )
 
 

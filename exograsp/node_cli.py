@@ -5,9 +5,9 @@
     exograsp node teleop --set 'teleop.force_reflection.gain=[0.0, 0.3, 0.3, 0.3, 0.3]'
 
 The node is built from the session spec by ``exograsp.build.build_nodes(only=NAME)``, the
-same builder lockstep uses. It then reports READY on the bus (with the configs it built)
-and starts its loop when acknowledged on exograsp/session/control (by 'exograsp session',
-or by any tool: {"ack": ["hand"]}). SIGINT or SIGTERM stops the loop; the node then
+same builder lockstep uses. It reports READY on the bus (with the configs it built) until
+acknowledged on exograsp/session/control ({"ack": ["hand"]}); with --wait-ack (how
+'exograsp session' starts its nodes) its loop starts only then. SIGINT or SIGTERM stops the loop; the node then
 zeroes/holds its device, disconnects the driver, closes the bus, prints its final counters
 as one JSON line and exits 0 (2 with a one-line error for a bad spec or driver).
 """
@@ -20,6 +20,7 @@ import logging
 import signal
 import sys
 import threading
+from dataclasses import replace
 
 from exograsp.devices_cli import CAN_SHORTHANDS, add_can_arguments
 from exograsp.spec import NODE_NAMES
@@ -51,19 +52,25 @@ def register(subparsers) -> None:
         sp = kinds.add_parser(name, help=NODE_HELP[name],
                               description=f"Run {NODE_HELP[name]} (topics: docs/bus.md; settings: docs/spec.md).")
         add_spec_arguments(sp, "--spec")
-        sp.add_argument("--duration", type=float, default=None, metavar="S",
+        sp.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
                         help="stop after S seconds (default: run until SIGINT/SIGTERM)")
-        g = sp.add_argument_group("bus (shorthands for --set bus.connect/bus.listen)")
+        sp.add_argument("--wait-ack", action="store_true",
+                        help="start the loop only once acknowledged on exograsp/session/control "
+                             "('exograsp session' starts its nodes so, after its recorder hears them)")
+        g = sp.add_argument_group("bus (shorthands for --set bus.connect/bus.listen/bus.secure)")
         g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                        help="connect to a peer or router, e.g. tcp/192.168.1.10:7447 (repeatable)")
         g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                        help="listen for peers, e.g. tcp/0.0.0.0:7447 (repeatable)")
+        g.add_argument("--secure", default=None, metavar="DIR",
+                       help=f"a secured deployment ('exograsp secure init DIR'): use DIR/{name}.json5 "
+                            "(docs/deployment.md)")
         g = sp.add_argument_group("shorthands (each is one --set)")
-        g.add_argument("--rate-hz", type=float, default=None, help=f"{name}.rate_hz")
+        g.add_argument("--rate-hz", type=float, default=None, metavar="HZ", help=f"{name}.rate_hz")
         if name != "teleop":
             g.add_argument("--driver", default=None, metavar="NAME",
                            help=f"{name}.driver, a registered driver name: {', '.join(_driver_names(name))}")
-            g.add_argument("--publish-hz", type=float, default=None, help=f"{name}.publish_hz (states)")
+            g.add_argument("--publish-hz", type=float, default=None, metavar="HZ", help=f"{name}.publish_hz (states)")
         if name == "hand":
             g.add_argument("--object", default=None, metavar="NAME",
                            help="scenario.object.name (sim driver): sphere, glass or a mesh path")
@@ -78,6 +85,17 @@ def register(subparsers) -> None:
         if name == "teleop":
             g.add_argument("--feedback-gain", type=float, default=None, help="teleop.feedback_gain")
         sp.set_defaults(func=run_node)
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (value > 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text}")
+    return value
 
 
 def _driver_names(kind: str) -> list[str]:
@@ -97,8 +115,8 @@ def node_sets(args) -> list[str]:
 
 
 def bus_sets(args) -> list[str]:
-    """``--connect``/``--listen`` as ``--set bus.connect=[...]`` items (none when not given)."""
-    return [f"bus.{k}={json.dumps(v)}" for k in ("connect", "listen") if (v := getattr(args, k, None))]
+    """``--connect``/``--listen``/``--secure`` as ``--set bus.connect=[...]`` items (none when not given)."""
+    return [f"bus.{k}={json.dumps(v)}" for k in ("connect", "listen", "secure") if (v := getattr(args, k, None))]
 
 
 def low_level_gil_switch(interval_s: float = 2e-4) -> None:
@@ -116,13 +134,13 @@ def run_node(args) -> int:
     name = args.node_kind
     try:
         spec = load_spec(args.spec, [*node_sets(args), *bus_sets(args), *args.sets])
-        return _serve(name, spec, args.duration)
+        return _serve(name, spec, args.duration, args.wait_ack)
     except (TeleopError, HardwareError, ValueError, ImportError) as exc:
         print(f"exograsp node {name}: error: {exc}", file=sys.stderr)
         return 2
 
 
-def _serve(name: str, spec, duration_s: float | None) -> int:
+def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False) -> int:
     from exograsp.build import build_nodes
     from hardware.clock import WallClock
     from teleop.bus import ZenohBus
@@ -139,14 +157,14 @@ def _serve(name: str, spec, duration_s: float | None) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with ZenohBus(spec.bus) as bus:
+        with ZenohBus(replace(spec.bus, identity=name)) as bus:  # identity: the --secure file
             built = build_nodes(spec, bus, clock, only=(name,))
             node = built.nodes[name]
             configs = built.configs()[name]
             announcer = Announcer(bus, name, lambda: {"configs": configs})
             log.info("node %s: %s", name, configs["node"])
-            try:  # the session acknowledges once every recorder hears us: then the loop starts
-                while not (announcer.acked.wait(0.1) or stop.is_set()):
+            try:  # the session acknowledges once its recorder hears us: then the loop starts
+                while wait_ack and not (announcer.acked.wait(0.1) or stop.is_set()):
                     pass
                 print(json.dumps({"node": name, "event": "ready"}), flush=True)
                 stats = run_realtime([node], stop, duration_s=duration_s, clock=clock, on_cycle=built.on_cycle)

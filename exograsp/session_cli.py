@@ -32,6 +32,7 @@ SHORTHANDS = {
     "program": "scenario.program", "operator": "operator.id", "calibration_dir": "operator.calibration_dir",
     "exo": "exo.driver", "hand": "hand.driver", "rate_hz": "teleop.rate_hz", "feedback_gain": "teleop.feedback_gain",
     "hand_port": "hand.options.port", **CAN_SHORTHANDS,
+    "packet_loss": "teleop.feedback_loss",
 }
 
 
@@ -67,6 +68,8 @@ def register(subparsers) -> None:
     g.add_argument("--feedback-gain", type=float, default=None, help="teleop.feedback_gain (1.0)")
     g.add_argument("--no-feedback", action="store_true", help="teleop.feedback = false: position teleoperation only")
     g.add_argument("--feedback-delay-ms", type=float, default=None, help="teleop.feedback_delay_s, in ms")
+    g.add_argument("--packet-loss", type=float, default=None, metavar="P",
+                   help="teleop.feedback_loss: each force-path packet is lost with probability P (0)")
     g.add_argument("--no-passivity", action="store_true", help="teleop.passivity.enabled = false (still observed)")
     g.add_argument("--no-record", action="store_true", help="recorder.enabled = false")
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="bus.connect (repeatable)")
@@ -104,6 +107,10 @@ def run_session(args) -> int:
         if args.lockstep and view_args(args) is not None:
             raise TeleopError("--view/--view-serve/--view-save need a real-time session (drop --lockstep); "
                               "replay a lockstep recording with 'exograsp replay' instead")
+        if spec.bus.secure and not args.lockstep:
+            raise TeleopError(f"bus.secure = {spec.bus.secure!r}: a secured deployment runs each node with its "
+                              "own identity: start 'exograsp node teleop|hand|exo --secure DIR' and "
+                              "'exograsp record --secure DIR' (docs/deployment.md)")
         recording = _run_lockstep(args, spec) if args.lockstep else _run_realtime(args, spec)
     except TeleopError as exc:
         print(f"error: {exc}", file=sys.stderr)

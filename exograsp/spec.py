@@ -13,8 +13,10 @@ drivers and laws by one builder (``exograsp.build.build_nodes``)::
     [scenario.object]    ObjectSpec                      (name, radius_m, height_m, ...)
     [hand]               HandSpec = HandNodeConfig + driver
     [hand.options]       the hand driver's own config    (SimHandConfig for "sim")
+    [hand.limits]        teleop.safety.HandLimits        (position, velocity, current, torque)
     [exo]                ExoSpec = ExoNodeConfig + driver
     [exo.options]        the exo driver's own config     (SimExoConfig for "sim")
+    [exo.limits]         teleop.safety.ExoLimits         (torque, velocity, position)
     [teleop]             TeleopSpec = TeleopNodeConfig + the laws' configs:
     [teleop.calibration] CalibrationConfig   [teleop.mapping]  MappingConfig
     [teleop.mapping.filter] FilterConfig     [teleop.force_reflection] ForceReflectionConfig
@@ -49,7 +51,10 @@ from pathlib import Path
 
 from hardware.driver import Driver
 from hardware.registry import exo_driver_class, hand_driver_class
+from sim_backend.errors import SimError
+from sim_backend.mesh_files import check_file
 from sim_backend.objects import MESH_SUFFIXES, OBJECT_NAMES
+from sim_backend.postures.loader import load_program
 from teleop.bus import BusConfig
 from teleop.calibration import CalibrationConfig
 from teleop.errors import TeleopConfigError
@@ -58,6 +63,7 @@ from teleop.mapping import MappingConfig
 from teleop.nodes import ExoNodeConfig, HandNodeConfig
 from teleop.nullspace import NullSpaceConfig
 from teleop.passivity import PassivityConfig
+from teleop.safety import ExoLimits, HandLimits
 from teleop.rate import whole_multiple
 from teleop.teleop_node import TeleopNodeConfig
 
@@ -104,11 +110,14 @@ class OperatorSpec:
 class ObjectSpec:
     """``[scenario.object]``: the object on the table (simulated hand only).
 
-    ``name``: ``sphere``, ``glass`` or the path of a mesh file (.obj/.stl/.ply). Sphere:
-    ``radius_m`` (0.035). Glass: ``height_m`` (0.12), ``top_diameter_m`` (0.075),
-    ``bottom_diameter_m`` (0.06), ``wall_m`` (0.004). Mesh: ``mesh_scale`` (1.0),
+    ``name``: ``sphere``, ``glass``, ``cylinder``, the path of a mesh file (.obj/.stl/.ply)
+    or ``none`` (free air). Sphere: ``radius_m`` (0.035). Glass: ``height_m`` (0.12),
+    ``top_diameter_m`` (0.075), ``bottom_diameter_m`` (0.06), ``wall_m`` (0.004). Cylinder:
+    ``radius_m``, ``height_m``, ``lying`` (False: standing). Mesh: ``mesh_scale`` (1.0),
     ``mesh_collision`` ("hull" or "decompose"). All: ``mass_kg`` (0: the kind's default,
-    0.1 kg, glass 0.15 kg), ``friction`` (1.0)."""
+    0.1 kg, glass 0.15 kg), ``friction`` (1.0), ``stand_m`` (0: on the table; else the
+    height of the stand it sits on, ``sim_backend.objects.on_stand``), ``offset_m`` (the
+    hand-frame offset [m] of the grasp pose; empty: the object's default)."""
 
     name: str = "glass"
     radius_m: float = 0.035
@@ -120,21 +129,34 @@ class ObjectSpec:
     mesh_collision: str = "hull"
     mass_kg: float = 0.0
     friction: float = 1.0
+    lying: bool = False
+    stand_m: float = 0.0
+    offset_m: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        if self.name not in OBJECT_NAMES and Path(self.name).suffix.lower() not in MESH_SUFFIXES:
-            raise SpecError(f"scenario.object.name: unknown object {self.name!r}; valid: {', '.join(OBJECT_NAMES)} "
+        if len(self.offset_m) not in (0, 3) or self.stand_m < 0:
+            raise SpecError(f"scenario.object: offset_m must be empty or 3 numbers [m] and stand_m >= 0, "
+                            f"got {self.offset_m!r}, {self.stand_m!r}")
+        if self.name != "none" and self.name not in OBJECT_NAMES and Path(self.name).suffix.lower() not in MESH_SUFFIXES:
+            raise SpecError(f"scenario.object.name: unknown object {self.name!r}; valid: none, {', '.join(OBJECT_NAMES)} "
                             f"or the path of a mesh file ({'/'.join(MESH_SUFFIXES)})")
+        if self.kind == "mesh":  # a missing or truncated mesh is found here, before any node starts
+            try:
+                check_file(self.name)
+            except SimError as exc:
+                raise SpecError(f"scenario.object.name: {exc}") from None
 
     @property
     def kind(self) -> str:
-        return self.name if self.name in ("sphere", "glass") else "mesh"
+        return self.name if self.name in ("sphere", "glass", "cylinder", "none") else "mesh"
 
     def params(self) -> dict:
         """``sim_backend.objects.make_object(name, **params())`` of this kind."""
         own = {"sphere": {"radius_m": self.radius_m},
                "glass": {"height_m": self.height_m, "top_diameter_m": self.top_diameter_m,
                          "bottom_diameter_m": self.bottom_diameter_m, "wall_m": self.wall_m},
+               "cylinder": {"radius_m": self.radius_m, "height_m": self.height_m, "lying": self.lying},
+               "none": {},
                "mesh": {"scale": self.mesh_scale, "collision": self.mesh_collision}}[self.kind]
         return {**own, **({"mass_kg": self.mass_kg} if self.mass_kg > 0 else {}), "friction": self.friction}
 
@@ -142,22 +164,34 @@ class ObjectSpec:
 @dataclass(frozen=True)
 class ScenarioSpec:
     """``[scenario]``: ``program`` of the virtual operator ("": the object's, filled in by
-    the loader for a sim exo); ``approach_s``: the simulated wrist's descent onto the
-    object from the hand node's first cycle (0.5 s); ``object``: ``ObjectSpec``."""
+    the loader for a sim exo); ``wrist_approach``: the simulated wrist starts above the
+    object and descends onto its grasp pose in ``approach_s`` (0.5 s) from the hand node's
+    first cycle (True; False: the wrist stays at ``hand.options.scene.wrist_pos_m``);
+    ``object``: ``ObjectSpec``."""
 
     program: str = ""
+    wrist_approach: bool = True
     approach_s: float = 0.5
     object: ObjectSpec = field(default_factory=ObjectSpec)
+
+    def __post_init__(self) -> None:
+        if self.program:
+            try:
+                load_program(self.program)  # unknown names and bad steps, before any node starts
+            except SimError as exc:
+                raise SpecError(f"scenario.program: {exc}") from None
 
 
 @dataclass(frozen=True)
 class HandSpec(HandNodeConfig):
     """``[hand]``: the hand node (``HandNodeConfig``: rate_hz, publish_hz, command_timeout_s,
     publish_poses), ``driver`` by registry name ("sim"), ``options``: the driver's config
-    dataclass (its constructor's ``config`` parameter; None when it has none)."""
+    dataclass (its constructor's ``config`` parameter; None when it has none), ``limits``:
+    ``teleop.safety.HandLimits`` (position, velocity, current, torque; enforced by the node)."""
 
     driver: str = "sim"
     options: object = None
+    limits: HandLimits = field(default_factory=HandLimits)
 
     def __post_init__(self) -> None:
         _divides(self.publish_hz, self.rate_hz, "hand.publish_hz", "hand.rate_hz")
@@ -166,10 +200,12 @@ class HandSpec(HandNodeConfig):
 @dataclass(frozen=True)
 class ExoSpec(ExoNodeConfig):
     """``[exo]``: the exo node (``ExoNodeConfig``: rate_hz, publish_hz, command_timeout_s),
-    ``driver`` ("sim") and its ``options`` (as ``HandSpec``)."""
+    ``driver`` ("sim") and its ``options`` (as ``HandSpec``), ``limits``:
+    ``teleop.safety.ExoLimits`` (torque, velocity, position; enforced by the node)."""
 
     driver: str = "sim"
     options: object = None
+    limits: ExoLimits = field(default_factory=ExoLimits)
 
     def __post_init__(self) -> None:
         _divides(self.publish_hz, self.rate_hz, "exo.publish_hz", "exo.rate_hz")
@@ -178,8 +214,9 @@ class ExoSpec(ExoNodeConfig):
 @dataclass(frozen=True)
 class PassivitySpec(PassivityConfig):
     """``[teleop.passivity]``: ``PassivityConfig`` of the controller at the exo's actuator
-    ports, plus ``publish_hz`` of PASSIVITY (100 Hz). For a sim exo the loader fills
-    ``max_damping_nm_s_rad`` with ``sim_scenario.sim_damping_caps`` unless given."""
+    ports, plus ``publish_hz`` of PASSIVITY (100 Hz). For a sim exo the loader fills the
+    optional model ``port_mass_nm_s_rad`` with ``sim_scenario.sim_damping_caps`` unless given
+    (it can only make the controller more cautious)."""
 
     publish_hz: float = 100.0
 

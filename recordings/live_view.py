@@ -95,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
     import rerun as rr
 
     from recordings.operator_view import OperatorHand
+    from recordings.replay import check_display
     from sim_backend.svh_model import urdf_path
     from teleop.bus.transport import ZenohBus
 
@@ -107,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
         rr.serve_web_viewer(web_port=args.web_port, connect_to=grpc_url, open_browser=False)
         print(f"open http://127.0.0.1:{args.web_port}/?url={quote(grpc_url, safe='')} in a browser", flush=True)
     else:
+        check_display()
         stream.spawn()
     view = View(stream, start_ns=time.time_ns(), urdf=Path(args.urdf or urdf_path()).read_bytes(),
                 object_params=_object_params(args.metadata), rate_hz=args.rate_hz,

@@ -12,6 +12,8 @@ seconds from the recording's first message either way.
 from __future__ import annotations
 
 import logging
+import os
+import sys
 from pathlib import Path
 from urllib.parse import quote
 
@@ -82,6 +84,15 @@ def log_recording(rec: Recording, stream, progress: bool = False, start=None, en
             "episodes": len(rec.episodes())}
 
 
+def check_display(environ=None) -> None:
+    """``RecordingError`` when a spawned viewer could not open a window: on Linux without
+    ``DISPLAY`` or ``WAYLAND_DISPLAY`` it would wait forever for a viewer that never starts."""
+    env = os.environ if environ is None else environ
+    if sys.platform.startswith("linux") and not (env.get("DISPLAY") or env.get("WAYLAND_DISPLAY")):
+        raise RecordingError("no display (neither DISPLAY nor WAYLAND_DISPLAY is set) to open the Rerun viewer: "
+                             "use --save OUT.rrd to write a file, or --serve to view it in a browser")
+
+
 def replay(path: str | Path, save: str | Path | None = None, serve: bool = False, *, force: bool = False,
            progress: bool = False, start=None, end=None, rate_hz: float | None = None) -> dict:
     """Replay ``path``: into ``save`` (.rrd), else served to a browser (``serve``: the
@@ -89,6 +100,10 @@ def replay(path: str | Path, save: str | Path | None = None, serve: bool = False
     viewer. Returns the summary of ``log_recording``."""
     import rerun as rr
 
+    if save is None and not serve:
+        check_display()
+    if save is not None:
+        ensure_new_output(Path(save), force)  # before the recording is read: a clear error, nothing written
     with Recording(path) as rec:
         stream = rr.RecordingStream("exograsp_replay", recording_id=rec.session_id)
         if save is not None:

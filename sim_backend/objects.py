@@ -1,4 +1,4 @@
-"""Graspable objects for the simulation: procedural spheres and drinking glasses, user meshes.
+"""Graspable objects for the simulation: procedural spheres, cylinders and drinking glasses, user meshes.
 
 Every object is a :class:`SimObject`: a closed triangle mesh (the visual and the source of
 point clouds), a set of convex collision geoms MuJoCo grasps stably, a mass and a friction.
@@ -6,9 +6,13 @@ Object frame: origin at the centre of the object's bottom (the point resting on 
 z up.
 
 - sphere: collision is one sphere primitive.
+- cylinder: solid; standing (axis z, collision one cylinder primitive; short ones are
+  disks) or lying on its side (axis y, collision the convex prism of its mesh).
 - glass: a hollow tapered cylinder. Its wall is a ring of ``n_segments`` convex pieces (the
   hull of an annular sector of the wall, 8 corners each) and its bottom is a convex plate,
   so fingers can enter the glass; it is never a solid convex hull.
+- mug: a straight glass (the body) with a handle on its -x side, the handle a chain of
+  convex pieces (hulls of consecutive square cross-sections along a half ellipse).
 - user mesh (.obj/.stl/.ply): collision is its convex hull, or on request a CoACD convex
   decomposition (for hollow shapes: cups, bowls, handles).
 
@@ -21,15 +25,16 @@ hull instead.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from sim_backend.errors import SimError
+from sim_backend.mesh_files import check_file
 from sim_backend.mesh_geometry import convex_decomposition, convex_hull, is_closed, revolve, volume_integrals
 
-OBJECT_NAMES = ("sphere", "glass")
+OBJECT_NAMES = ("sphere", "glass", "cylinder", "mug")
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
 
 
@@ -137,6 +142,25 @@ def make_sphere(
     return SimObject("sphere", "sphere", {"radius_m": radius_m}, verts, faces, mass_kg, friction, col)
 
 
+def make_cylinder(
+    radius_m: float = 0.03, height_m: float = 0.12, lying: bool = False, mass_kg: float = 0.1,
+    friction: float = 1.0, n_lon: int = 32,
+) -> SimObject:
+    """A solid cylinder of ``radius_m`` and length ``height_m``: standing on its base (axis z),
+    or ``lying`` on its side with the axis along y (across the fingers of a palm-down hand)."""
+    _check_positive(radius_m=radius_m, height_m=height_m, mass_kg=mass_kg, friction=friction)
+    profile = np.array([[0.0, 0.0], [radius_m, 0.0], [radius_m, height_m], [0.0, height_m]])
+    verts, faces = revolve(profile, n_lon)
+    params = {"radius_m": radius_m, "height_m": height_m, "lying": bool(lying)}
+    if not lying:
+        col = (CollisionGeom("cylinder", (0.0, 0.0, height_m / 2), (radius_m, height_m / 2)),)
+        return SimObject("cylinder", "cylinder", params, verts, faces, mass_kg, friction, col)
+    # rotate +90 deg about x (z -> -y... y -> z), centre the axis at y = 0, rest on z = 0
+    verts = np.column_stack([verts[:, 0], -verts[:, 2] + height_m / 2, verts[:, 1] + radius_m])
+    col = (CollisionGeom("mesh", vertices_m=verts.copy()),)
+    return SimObject("cylinder", "cylinder", params, verts, faces, mass_kg, friction, col)
+
+
 def make_glass(
     height_m: float = 0.12,
     top_diameter_m: float = 0.075,
@@ -192,6 +216,52 @@ def make_glass(
     return SimObject("glass", "glass", params, verts, faces, mass_kg, friction, tuple(col))
 
 
+def on_stand(obj: SimObject, height_m: float, stand_radius_m: float = 0.003, base_radius_m: float = 0.03) -> SimObject:
+    """``obj`` raised by ``height_m`` on a rigid stand, part of the same body and massless
+    (the inertial stays the object's): a post of ``stand_radius_m`` under its centre on a
+    3 mm base plate of ``base_radius_m``. Holds small objects up from the table, so that
+    the fingers can close under them; not in the visual mesh."""
+    _check_positive(height_m=height_m, stand_radius_m=stand_radius_m, base_radius_m=base_radius_m)
+    up = np.array([0.0, 0.0, height_m])
+    col = tuple(replace(g, pos_m=tuple(np.asarray(g.pos_m) + up),
+                        vertices_m=None if g.vertices_m is None else g.vertices_m + up) for g in obj.collision)
+    stand = (CollisionGeom("cylinder", (0.0, 0.0, height_m / 2), (stand_radius_m, height_m / 2)),
+             CollisionGeom("cylinder", (0.0, 0.0, 0.0015), (base_radius_m, 0.0015)))
+    return SimObject(obj.name, obj.category, {**obj.params, "stand_m": height_m}, obj.vertices_m + up, obj.faces,
+                     obj.mass_kg, obj.friction, (*col, *stand))
+
+
+def make_mug(height_m: float = 0.095, diameter_m: float = 0.08, wall_m: float = 0.005,
+             handle_height_m: float = 0.06, handle_reach_m: float = 0.03, handle_thickness_m: float = 0.012,
+             mass_kg: float = 0.25, friction: float = 1.0, n_handle: int = 6) -> SimObject:
+    """A mug: a straight hollow body (``make_glass`` with equal diameters) and a handle on
+    its -x side spanning ``handle_height_m`` about mid height, ``handle_reach_m`` out from the
+    wall, of square section ``handle_thickness_m``. Handle pieces overlap the wall by half a
+    thickness, so the two parts are one rigid object."""
+    _check_positive(handle_height_m=handle_height_m, handle_reach_m=handle_reach_m,
+                    handle_thickness_m=handle_thickness_m)
+    if handle_height_m + handle_thickness_m >= height_m:
+        raise SimError(f"mug handle_height_m={handle_height_m} (+ thickness) must be less than height_m={height_m}")
+    body = make_glass(height_m, diameter_m, diameter_m, wall_m, mass_kg, friction)
+    r, zc, w = diameter_m / 2, height_m / 2, handle_thickness_m / 2
+    theta = np.linspace(0.0, np.pi, n_handle + 1)
+    centre = np.column_stack([-(r - w + handle_reach_m * np.sin(theta)), np.zeros_like(theta),
+                              zc - handle_height_m / 2 * np.cos(theta)])
+    pieces, verts, faces = [], [body.vertices_m], [body.faces]
+    offset = len(body.vertices_m)
+    for a, b in zip(centre[:-1], centre[1:]):
+        corners = np.array([p + [dx, dy, dz] for p in (a, b) for dx in (-w, w) for dy in (-w, w) for dz in (-w, w)])
+        hv, hf = convex_hull(corners, source="mug handle")
+        pieces.append(CollisionGeom("mesh", vertices_m=hv))
+        verts.append(hv)
+        faces.append(hf + offset)
+        offset += len(hv)
+    params = {"height_m": height_m, "diameter_m": diameter_m, "wall_m": wall_m, "handle_height_m": handle_height_m,
+              "handle_reach_m": handle_reach_m, "handle_thickness_m": handle_thickness_m}
+    return SimObject("mug", "mug", params, np.vstack(verts), np.vstack(faces), mass_kg, friction,
+                     body.collision + tuple(pieces))
+
+
 # ===================================================================== user meshes
 COLLISION_MODES = ("hull", "decompose")
 
@@ -232,6 +302,7 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         raise SimError(f"mesh file {path}: suffix {path.suffix!r} unsupported; expected one of {MESH_SUFFIXES}")
     if not path.is_file():
         raise SimError(f"mesh file {path} does not exist; give the path of a .obj/.stl/.ply file")
+    check_file(path)  # a truncated file or a lying header: a clear error before open3d allocates
     import open3d as o3d
 
     mesh = o3d.io.read_triangle_mesh(str(path))
@@ -246,11 +317,15 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_object(name: str, **params) -> SimObject:
-    """``make_sphere``/``make_glass`` by name, or ``load_mesh_object`` for a mesh path."""
+    """``make_sphere``/``make_glass``/``make_cylinder`` by name, or ``load_mesh_object`` for a mesh path."""
     if name == "sphere":
         return make_sphere(**params)
+    if name == "cylinder":
+        return make_cylinder(**params)
     if name == "glass":
         return make_glass(**params)
+    if name == "mug":
+        return make_mug(**params)
     if Path(name).suffix.lower() in MESH_SUFFIXES:
         return load_mesh_object(name, **params)
     raise SimError(f"unknown object {name!r}; valid names: {', '.join(OBJECT_NAMES)} "

@@ -1,5 +1,5 @@
 """The bilateral controller as pure laws (calibration, mapping, filter, force reflection,
-passivity, null-space), the nodes that wire them to the bus, and the bus contract
+passivity, null-space, safety limits), the nodes that wire them to the bus, and the bus contract
 (``teleop.bus``: topics, codec, Zenoh and local buses). Sessions (orchestration of the
 nodes, real time and lockstep) live in the app layer ``exograsp``."""
 
@@ -19,7 +19,9 @@ _PUBLIC: dict[str, str] = {
     "teleop.filters": "FilterConfig TargetFilter",
     "teleop.force_reflection": "ForceReflection ForceReflectionConfig",
     "teleop.nullspace": "NullSpaceSolver NullSpaceConfig",
-    "teleop.passivity": "PassivityController PassivityConfig damping_cap_nm_s_rad",
+    "teleop.passivity": "PassivityController PassivityConfig PortObserver damping_cap_nm_s_rad",
+    "teleop.passivity_twoport": "TwoPortChannel MasterPort SlavePort",
+    "teleop.safety": "HandLimits ExoLimits HandGuard ExoGuard EStop",
     "teleop.errors": "CalibrationError TeleopConfigError TeleopError CodecError BusError",
     # modules that moved into ``teleop.bus`` (``from teleop import codec`` keeps working)
     "teleop.bus": "codec topics",
