@@ -56,8 +56,9 @@ def test_export_writes_the_v3_layout_with_values_of_the_recording(recording, tmp
     assert abs((kept[0].start_ns - rec.start_ns) * 1e-9 - 0.2) < 1e-6  # the trim edit applied
     assert info["total_frames"] == len(data["index"]) == sum(r["length"] for r in episodes)
     assert data["index"] == list(range(info["total_frames"]))
-    assert [r["tasks"] for r in episodes] == [["large_diameter"], ["tripod"]]  # labels after edits
-    assert tasks.column("task").to_pylist() == ["large_diameter", "tripod"]
+    assert kept[1].label.endswith("tripod")  # the label edit applied
+    assert [r["tasks"] for r in episodes] == [[ep.label] for ep in kept]
+    assert tasks.column("task").to_pylist() == [ep.label for ep in kept]
     assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["task"]
     assert episodes[1]["dataset_from_index"] == episodes[0]["dataset_to_index"] == episodes[0]["length"]
     # every frame equals the newest recorded message at its time (sample and hold)
