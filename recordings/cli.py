@@ -234,7 +234,8 @@ def _export(args: argparse.Namespace) -> int:
     if args.format == "lerobot":
         from recordings.lerobot_export import export_lerobot
 
-        info = export_lerobot(args.sessions, args.out, args.fps, force=args.force)
+        info = export_lerobot(args.sessions, args.out, args.fps, force=args.force, label=args.label,
+                              outcome=args.outcome)
         print(f"wrote a LeRobot {info['codebase_version']} dataset to {args.out}: {info['total_episodes']} episodes, "
               f"{info['total_frames']} frames at {info['fps']} fps, {info['total_tasks']} tasks")
         return 0

@@ -105,13 +105,16 @@ def episode_frames(rec: Recording, ep, series: dict[str, JointStateSeries], fps:
                          {k: v[ok].astype(np.float32) for k, v in values.items()}, int((~ok).sum()), rec.path.name)
 
 
-def recording_episodes(rec: Recording, fps: float) -> list[EpisodeFrames]:
-    """The frames of every kept episode of ``rec`` (``RecordingError`` if a stream is missing)."""
+def recording_episodes(rec: Recording, fps: float, label: str | None = None,
+                       outcome: str | None = None) -> list[EpisodeFrames]:
+    """The frames of every kept episode of ``rec`` (not discarded; only ``label``/``outcome``
+    when given); ``RecordingError`` if a stream is missing."""
     needed = sorted({topic for parts in FEATURES.values() for topic, _, _ in parts})
     missing = [t for t in needed if t not in rec.channels]
     if missing:
         raise RecordingError(f"{rec.path}: cannot export to LeRobot: topics {', '.join(missing)} were not recorded")
-    kept = [ep for ep in rec.episodes() if not ep.discarded]
+    kept = [ep for ep in rec.episodes() if not ep.discarded and (not label or ep.label == label)
+            and (not outcome or ep.outcome == outcome)]
     if not kept:
         return []
     series = rec.joint_state_series(needed)
@@ -142,7 +145,7 @@ def _tasks_table(tasks: list[str]) -> pa.Table:
 
 
 def export_lerobot(paths: Iterable[str | Path], out: str | Path, fps: float = 30.0, *, force: bool = False,
-                   progress: bool = True) -> dict:
+                   progress: bool = True, label: str | None = None, outcome: str | None = None) -> dict:
     """Write the LeRobot v3 dataset of the recordings ``paths`` into ``out``; returns its info.json."""
     from recordings.export import iter_recording_files
 
@@ -154,7 +157,7 @@ def export_lerobot(paths: Iterable[str | Path], out: str | Path, fps: float = 30
     episodes: list[EpisodeFrames] = []
     for path in tqdm(list(iter_recording_files(paths)), desc="export", unit="file", disable=not progress):
         with Recording(path) as rec:
-            episodes += [e for e in recording_episodes(rec, fps) if len(e.t_s)]
+            episodes += [e for e in recording_episodes(rec, fps, label, outcome) if len(e.t_s)]
     if not episodes:
         raise RecordingError("no kept episode with frames in the given recordings: nothing to export")
     tasks = list(dict.fromkeys(e.task for e in episodes))

@@ -79,6 +79,9 @@ def test_export_writes_the_v3_layout_with_values_of_the_recording(recording, tmp
     np.testing.assert_allclose(stats["action"]["mean"], action.mean(0), rtol=1e-5, atol=1e-7)
     assert stats["observation.state"]["count"] == [len(state)]
     assert main(["export", str(recording), "--format", "lerobot", "--out", str(out)]) == 1  # no --force
+    assert main(["export", str(recording), "--format", "lerobot", "--out", str(out), "--force",
+                 "--label", kept[1].label]) == 0
+    assert json.loads((out / "meta/info.json").read_text())["total_episodes"] == 1
 
 
 def test_frames_across_a_gap_of_more_than_two_frames_are_missing():
