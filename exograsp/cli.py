@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "exograsp.emulate_cli",
     "recordings.cli",
     "recordings.live_view",
+    "exograsp.topic_cli",
     "sim_backend.cli",
     "learning.cli",
     "exograsp.secure",
