@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import functools
 import sys
+import time
 from pathlib import Path
 
 
@@ -128,6 +129,15 @@ def register(subparsers) -> None:
     p.add_argument("--label", default="", help="Feix taxonomy label of the episodes started here")
     add_bus_arguments(p)
     p.set_defaults(func=_handler(_keys))
+    p = sub.add_parser("play", help="publish a recording onto the bus with its original timing",
+                       description="Put every message of FILE back on the bus, payload bytes as recorded, at its "
+                       "recorded time (scaled by --rate), so a live view, recorder or tool can be driven from a file.")
+    p.add_argument("file", type=Path, metavar="FILE.mcap")
+    p.add_argument("--rate", type=float, default=1.0, help="playback speed (2 = twice as fast; default 1)")
+    p.add_argument("--loop", action="store_true", help="start over at the end (Ctrl-C stops)")
+    p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC", help="play only these topics")
+    add_bus_arguments(p)
+    p.set_defaults(func=_handler(_play))
     p = sub.add_parser("repair", help="recover a truncated recording into a new valid file")
     p.add_argument("file", type=Path, metavar="FILE.mcap")
     p.add_argument("--out", type=Path, default=None, help="output (default FILE.repaired.mcap; never FILE itself)")
@@ -223,6 +233,20 @@ def _replay(args: argparse.Namespace) -> int:
                 time.sleep(1)
         except KeyboardInterrupt:
             pass
+    return 0
+
+
+def _play(args: argparse.Namespace) -> int:
+    from recordings.play import play
+    from teleop.bus import ZenohBus, bus_config_from_args
+
+    with ZenohBus(bus_config_from_args(args)) as bus:
+        time.sleep(1.0)  # let subscribers find the new session before the first message
+        try:
+            sent = play(args.file, bus, rate=args.rate, loop=args.loop, topics=args.topics)
+        except KeyboardInterrupt:
+            return 130
+    print(f"played {sent} messages of {args.file}")
     return 0
 
 

@@ -1,0 +1,49 @@
+"""``exograsp recordings play``: publish a recording back onto the bus with its original timing.
+
+Message ``i`` is put at ``t0 + (log_time_i - log_time_0) / rate`` on the wall clock
+(``time.perf_counter``), its payload bytes exactly as recorded, on its topic (with the
+topic's QoS); ``--loop`` starts over at the end, ``--topics`` plays only those. The live
+view, the recorder or any bus tool then sees the session as it happened.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Sequence
+
+from recordings.errors import RecordingError
+from recordings.reader import Recording
+
+
+def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics: Sequence[str] | None = None,
+         stop=None) -> int:
+    """Publish ``path`` on ``bus`` (module docstring); returns the messages put. ``stop()``
+    true ends it (checked between messages)."""
+    if not rate > 0:
+        raise RecordingError(f"--rate must be > 0, got {rate}")
+    publishers: dict[str, object] = {}
+    sent = 0
+    with Recording(path) as rec:
+        unknown = [t for t in topics or () if t not in rec.channels]
+        if unknown:
+            raise RecordingError(f"{rec.path}: topics not recorded: {', '.join(unknown)}; recorded: "
+                                 f"{', '.join(rec.channels)}")
+        while True:
+            first_ns, t0 = None, time.perf_counter()
+            for raw in rec.raw_messages(list(topics) if topics else None):
+                if stop is not None and stop():
+                    return sent
+                if first_ns is None:
+                    first_ns = raw.log_time_ns
+                due = t0 + (raw.log_time_ns - first_ns) * 1e-9 / rate
+                delay = due - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+                pub = publishers.get(raw.topic)
+                if pub is None:
+                    pub = publishers[raw.topic] = bus.publisher(raw.topic)
+                pub.put(raw.data)
+                sent += 1
+            if not loop:
+                return sent

@@ -1,0 +1,63 @@
+"""``recordings play``: a recording published back onto a real bus, into a fresh recorder."""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+
+import numpy as np
+import pytest
+
+from exograsp.cli import main
+from recordings.errors import RecordingError
+from recordings.play import play
+from recordings.reader import Recording
+from recordings.recorder import Recorder
+from teleop.bus import LocalBus
+from tests.test_recorder import META, record_lockstep
+
+
+def test_play_into_a_fresh_recorder_gives_the_same_messages(tmp_path):
+    src, dst = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    record_lockstep(src, 0.5, {10: "s", 50: "m", 90: "e"})
+    with LocalBus() as bus:  # the real recorder on its wall clock, the in-process bus (no network losses)
+        recorder = Recorder(bus, dst, META)
+        sent = play(src, bus)
+        recorder.close()
+    with Recording(src) as a, Recording(dst) as b:
+        ra, rb = list(a.raw_messages()), list(b.raw_messages())
+        assert sent == len(ra) and a.message_counts == b.message_counts
+        by_a, by_b = defaultdict(list), defaultdict(list)
+        for m in ra:
+            by_a[m.topic].append(m)
+        for m in rb:
+            by_b[m.topic].append(m)
+        for topic, msgs in by_a.items():  # payload bytes and order per topic
+            assert [m.data for m in by_b[topic]] == [m.data for m in msgs], topic
+        assert [m.data for m in rb] == [m.data for m in ra]  # and the global order
+        # relative timing: arrival offsets follow the recorded ones (a loose bound: a loaded machine's sleeps)
+        ta = np.array([m.log_time_ns for m in ra]) - ra[0].log_time_ns
+        tb = np.array([m.log_time_ns for m in rb]) - rb[0].log_time_ns
+        err_ms = np.abs(tb - ta) * 1e-6
+        assert np.percentile(err_ms, 99) < 20.0, np.percentile(err_ms, 99)
+
+
+def test_play_rate_loop_and_topics_and_bad_input(tmp_path):
+    src = tmp_path / "a.mcap"
+    record_lockstep(src, 0.2)
+    got = []
+    with LocalBus() as bus:
+        bus.subscribe("exograsp/**", lambda k, p: got.append(str(k)))
+        t0 = time.perf_counter()
+        n = play(src, bus, rate=4.0, topics=["exograsp/hand/commands"])
+        assert time.perf_counter() - t0 < 0.2  # 0.2 s at 4x
+        assert n == len(got) == 20 and set(got) == {"exograsp/hand/commands"}
+        k = [0]
+        n = play(src, bus, rate=50.0, loop=True, topics=["exograsp/hand/commands"],
+                 stop=lambda: (k.__setitem__(0, k[0] + 1) or k[0] > 50))
+        assert n == 50  # went round more than twice
+        with pytest.raises(RecordingError, match="not recorded"):
+            play(src, bus, topics=["exograsp/nope"])
+        with pytest.raises(RecordingError, match="rate"):
+            play(src, bus, rate=0)
+    assert main(["recordings", "play", str(tmp_path / "missing.mcap")]) == 1
