@@ -20,7 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "exograsp.session_cli",
     "exograsp.emulate_cli",
     "recordings.cli",
-    "recordings.live_view",
+    "recordings.view_cli",
     "exograsp.topic_cli",
     "sim_backend.cli",
     "learning.cli",

@@ -12,6 +12,8 @@ import sys
 import time
 from pathlib import Path
 
+from recordings.play import add_play_parser
+
 
 def _handler(func):
     @functools.wraps(func)
@@ -129,15 +131,7 @@ def register(subparsers) -> None:
     p.add_argument("--label", default="", help="Feix taxonomy label of the episodes started here")
     add_bus_arguments(p)
     p.set_defaults(func=_handler(_keys))
-    p = sub.add_parser("play", help="publish a recording onto the bus with its original timing",
-                       description="Put every message of FILE back on the bus, payload bytes as recorded, at its "
-                       "recorded time (scaled by --rate), so a live view, recorder or tool can be driven from a file.")
-    p.add_argument("file", type=Path, metavar="FILE.mcap")
-    p.add_argument("--rate", type=float, default=1.0, help="playback speed (2 = twice as fast; default 1)")
-    p.add_argument("--loop", action="store_true", help="start over at the end (Ctrl-C stops)")
-    p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC", help="play only these topics")
-    add_bus_arguments(p)
-    p.set_defaults(func=_handler(_play))
+    add_play_parser(sub, _handler)
     p = sub.add_parser("repair", help="recover a truncated recording into a new valid file")
     p.add_argument("file", type=Path, metavar="FILE.mcap")
     p.add_argument("--out", type=Path, default=None, help="output (default FILE.repaired.mcap; never FILE itself)")
@@ -217,37 +211,9 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from recordings.replay import replay
+    from recordings.replay import run_cli
 
-    summary = replay(args.file, save=args.save, serve=args.serve, force=args.force, progress=True,
-                     start=args.start, end=args.end, rate_hz=args.rate_hz)
-    where = args.save or ("the web viewer" if args.serve else "the Rerun viewer")
-    print(f"replayed {args.file} to {where}: {summary['messages']} messages, {len(summary['entities'])} entities, "
-          f"{len(summary['joints_animated'])} hand joints animated, {summary['episodes']} episodes")
-    if args.serve:
-        import time
-
-        print(f"open {summary['viewer_url']} in a browser; Ctrl-C to stop serving", flush=True)
-        try:
-            while True:
-                time.sleep(1)
-        except KeyboardInterrupt:
-            pass
-    return 0
-
-
-def _play(args: argparse.Namespace) -> int:
-    from recordings.play import play
-    from teleop.bus import ZenohBus, bus_config_from_args
-
-    with ZenohBus(bus_config_from_args(args)) as bus:
-        time.sleep(1.0)  # let subscribers find the new session before the first message
-        try:
-            sent = play(args.file, bus, rate=args.rate, loop=args.loop, topics=args.topics)
-        except KeyboardInterrupt:
-            return 130
-    print(f"played {sent} messages of {args.file}")
-    return 0
+    return run_cli(args)
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -256,13 +222,9 @@ def _export(args: argparse.Namespace) -> int:
     from recordings.export import ExportFilter, export
 
     if args.format == "lerobot":
-        from recordings.lerobot_export import export_lerobot
+        from recordings.lerobot_export import run_cli
 
-        info = export_lerobot(args.sessions, args.out, args.fps, force=args.force, label=args.label,
-                              outcome=args.outcome)
-        print(f"wrote a LeRobot {info['codebase_version']} dataset to {args.out}: {info['total_episodes']} episodes, "
-              f"{info['total_frames']} frames at {info['fps']} fps, {info['total_tasks']} tasks")
-        return 0
+        return run_cli(args)
     skipped: list[str] = []
     path = export(args.sessions, args.out, ExportFilter(args.label, args.outcome, args.max_age), force=args.force,
                   strict=args.strict, skipped=skipped)

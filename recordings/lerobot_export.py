@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 from hardware import svh, uhex
 from recordings.errors import RecordingError
+from recordings.export import iter_recording_files
 from recordings.reader import JointStateSeries, Recording
 from teleop.bus import topics as T
 
@@ -147,8 +148,6 @@ def _tasks_table(tasks: list[str]) -> pa.Table:
 def export_lerobot(paths: Iterable[str | Path], out: str | Path, fps: float = 30.0, *, force: bool = False,
                    progress: bool = True, label: str | None = None, outcome: str | None = None) -> dict:
     """Write the LeRobot v3 dataset of the recordings ``paths`` into ``out``; returns its info.json."""
-    from recordings.export import iter_recording_files
-
     if not fps > 0:
         raise RecordingError(f"--fps must be > 0, got {fps}")
     out = Path(out)
@@ -195,3 +194,11 @@ def export_lerobot(paths: Iterable[str | Path], out: str | Path, fps: float = 30
             "data_path": DATA_PATH, "video_path": None, "features": _features_info(fps)}
     (out / "meta" / "info.json").write_text(json.dumps(info, indent=2))
     return info
+
+
+def run_cli(args) -> int:
+    """``exograsp export --format lerobot``."""
+    info = export_lerobot(args.sessions, args.out, args.fps, force=args.force, label=args.label, outcome=args.outcome)
+    print(f"wrote a LeRobot {info['codebase_version']} dataset to {args.out}: {info['total_episodes']} episodes, "
+          f"{info['total_frames']} frames at {info['fps']} fps, {info['total_tasks']} tasks")
+    return 0

@@ -15,6 +15,8 @@ along the plane normal) labelled with its value. The palm hangs ``OFFSET_M`` bes
 from __future__ import annotations
 
 import math
+import tempfile
+from pathlib import Path
 
 import numpy as np
 
@@ -93,9 +95,6 @@ class OperatorHand:
     limits the linkage solves (the joints are animated at every message given)."""
 
     def __init__(self, stream, config: UHexConfig | None = None, rate_hz: float = 30.0) -> None:
-        import tempfile
-        from pathlib import Path
-
         import rerun as rr
         from rerun.urdf import UrdfTree
 

@@ -8,12 +8,15 @@ view, the recorder or any bus tool then sees the session as it happened.
 
 from __future__ import annotations
 
+import argparse
 import time
 from pathlib import Path
 from typing import Sequence
 
 from recordings.errors import RecordingError
 from recordings.reader import Recording
+from teleop.bus import ZenohBus, bus_config_from_args
+from teleop.bus.transport import add_bus_arguments
 
 
 def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics: Sequence[str] | None = None,
@@ -47,3 +50,27 @@ def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics
                 sent += 1
             if not loop:
                 return sent
+
+
+def add_play_parser(sub, handler) -> None:
+    """``recordings play`` on the ``recordings`` subparsers (``handler`` wraps errors)."""
+    p = sub.add_parser("play", help="publish a recording onto the bus with its original timing",
+                       description="Put every message of FILE back on the bus, payload bytes as recorded, at its "
+                       "recorded time (scaled by --rate), so a live view, recorder or tool can be driven from a file.")
+    p.add_argument("file", type=Path, metavar="FILE.mcap")
+    p.add_argument("--rate", type=float, default=1.0, help="playback speed (2 = twice as fast; default 1)")
+    p.add_argument("--loop", action="store_true", help="start over at the end (Ctrl-C stops)")
+    p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC", help="play only these topics")
+    add_bus_arguments(p)
+    p.set_defaults(func=handler(_play_cli))
+
+
+def _play_cli(args: argparse.Namespace) -> int:
+    with ZenohBus(bus_config_from_args(args)) as bus:
+        time.sleep(1.0)  # let subscribers find the new session before the first message
+        try:
+            sent = play(args.file, bus, rate=args.rate, loop=args.loop, topics=args.topics)
+        except KeyboardInterrupt:
+            return 130
+    print(f"played {sent} messages of {args.file}")
+    return 0

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import time
 from pathlib import Path
 from urllib.parse import quote
 
@@ -127,3 +128,20 @@ def replay(path: str | Path, save: str | Path | None = None, serve: bool = False
         if save is not None:
             stream.disconnect()
     return summary
+
+
+def run_cli(args) -> int:
+    """``exograsp replay``: replay, print what was drawn, and with ``--serve`` keep serving."""
+    summary = replay(args.file, save=args.save, serve=args.serve, force=args.force, progress=True,
+                     start=args.start, end=args.end, rate_hz=args.rate_hz)
+    where = args.save or ("the web viewer" if args.serve else "the Rerun viewer")
+    print(f"replayed {args.file} to {where}: {summary['messages']} messages, {len(summary['entities'])} entities, "
+          f"{len(summary['joints_animated'])} hand joints animated, {summary['episodes']} episodes")
+    if args.serve:
+        print(f"open {summary['viewer_url']} in a browser; Ctrl-C to stop serving", flush=True)
+        try:
+            while True:
+                time.sleep(1)
+        except KeyboardInterrupt:
+            pass
+    return 0
