@@ -312,3 +312,4 @@ class View:
         if self.operator is not None:
             self.operator.flush(self._send)
         self._scalars, self._joints, self._poses, self._rows = {}, {}, {}, 0
+        self.stream.flush()  # wait until the sink took the chunks: the SDK's buffers stay bounded too
