@@ -54,6 +54,7 @@ class Child:
                  fifo_priority: int = 0) -> None:
         self.name, self.argv = name, argv
         self.summary: dict | None = None
+        self.ready = threading.Event()  # set when the child prints {"event": "ready"} (the live view does)
         self.log_path = log_dir / f"{name}.log"
         self._log = open(self.log_path, "w")
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self._log, text=True,
@@ -71,6 +72,8 @@ class Child:
                 continue
             if not isinstance(msg, dict):
                 continue
+            if msg.get("event") == "ready":
+                self.ready.set()
             if msg.get("event") == "stopped" or "counters" in msg:
                 self.summary = msg
 

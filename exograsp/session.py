@@ -232,6 +232,8 @@ class RealtimeSession:
                     self.children["view"] = Child("view", [*self._exograsp, "view", *self._view_args, "--metadata",
                                                            str(meta), "--connect", self._hub, "--listen",
                                                            "tcp/127.0.0.1:0"], self.paths.logs)
+                    view = self.children["view"]
+                    self._wait(ready, "the live view subscribed", lambda r: view.ready.is_set(), [view])
                 self._start(ready, ["hand", "exo"], spec_path)
                 self._start(ready, ["teleop"], spec_path)
                 if spec.recorder.enabled:

@@ -62,6 +62,7 @@ def live_view(bus, view: View, *, duration_s: float | None = None, flush_s: floa
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     for key in VIEW_TOPICS:
         bus.subscribe(key, lambda k, payload: inbox.put((str(k), time.time_ns(), payload)))
+    print(json.dumps({"node": "view", "event": "ready"}), flush=True)  # the session starts the nodes after this
     rejects = codec.RejectCounter(log)
     received = fed = 0
     t_end = None if duration_s is None else time.monotonic() + duration_s
@@ -114,7 +115,6 @@ def run(args: argparse.Namespace) -> int:
                 object_params=_object_params(args.metadata), rate_hz=args.rate_hz,
                 operator=OperatorHand(stream, rate_hz=args.rate_hz))
     with ZenohBus(bus_config_from_args(args)) as bus:
-        print(json.dumps({"node": "view", "event": "ready"}), flush=True)
         counters = live_view(bus, view, duration_s=args.duration)
     stream.flush()
     stream.disconnect()
