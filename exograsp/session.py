@@ -226,12 +226,14 @@ class RealtimeSession:
                             "--connect", self._hub, "--listen", "tcp/127.0.0.1:0"]
                     if spec.recorder.attach_urdf:
                         argv += ["--urdf", str(urdf_path())]
-                    self.children["recorder"] = Child("recorder", argv, self.paths.logs)
-                if self._view_args is not None:  # a plain subscriber: nobody waits for it
+                    self.children["recorder"] = Child("recorder", argv, self.paths.logs,
+                                                      nice=spec.process.recorder_nice)
+                if self._view_args is not None:  # a plain subscriber: waited for only at start
                     meta = write_metadata_toml(self.paths.metadata, session_metadata(spec, calibration))
                     self.children["view"] = Child("view", [*self._exograsp, "view", *self._view_args, "--metadata",
                                                            str(meta), "--connect", self._hub, "--listen",
-                                                           "tcp/127.0.0.1:0"], self.paths.logs)
+                                                           "tcp/127.0.0.1:0"], self.paths.logs,
+                                                  nice=spec.process.recorder_nice)  # niced like the recorder
                     view = self.children["view"]
                     self._wait(ready, "the live view subscribed", lambda r: view.ready.is_set(), [view])
                 self._start(ready, ["hand", "exo"], spec_path)

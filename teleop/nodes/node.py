@@ -116,8 +116,9 @@ def every_n_cycles(rate_hz: float, publish_hz: float, what: str) -> int:
     return n
 
 
-#: Commands a device node accepts per second at most: 10x the nominal command rate.
-MAX_COMMAND_RATE_HZ = 10.0 * topics.COMMAND_RATE_HZ
+#: Commands a device node accepts per second at most: twice the teleop node's highest rate
+#: (1 kHz), 20x the nominal 100 Hz.
+MAX_COMMAND_RATE_HZ = 2.0 * topics.TELEOP_MAX_RATE_HZ
 #: Commands accepted back to back before the rate budget applies.
 COMMAND_BURST = 20
 
@@ -178,7 +179,7 @@ class JointCommandInbox:
         if not self.budget.take(self.clock.now_s()):
             return
         try:
-            js = codec.joint_state_arrays(codec.decode(codec.JOINT_STATE, payload))
+            js = codec.decode_joint_state(payload)
             values = self._values(js, self.field)
         except codec.CodecError as exc:
             self.rejects.reject(key, str(exc))
@@ -224,16 +225,23 @@ class JointCommandInbox:
 
 
 class JointStatePublisher:
-    """Publishes JointStates with the fixed names of one topic."""
+    """Publishes JointStates with the fixed names of one topic; each combination of filled
+    fields gets one ``codec.JointStateEncoder`` (laid out once, then stamp and values only)."""
 
     def __init__(self, bus: Bus, key: str, names: tuple[str, ...]) -> None:
         self.key, self.names = key, tuple(names)
         self._pub = bus.publisher(key)
+        self._encoders: dict[tuple[bool, bool, bool], codec.JointStateEncoder] = {}
 
     @property
     def count(self) -> int:
         return self._pub.count
 
     def put(self, stamp_s: float, position=(), velocity=(), effort=()) -> None:
-        msg = codec.joint_state(self.names, position, velocity, effort, stamp_s=stamp_s)
-        self._pub.put(codec.encode(codec.JOINT_STATE, msg))
+        """Publish one message; a field given as ``()`` (or any empty sequence) stays empty."""
+        filled = (len(position) > 0, len(velocity) > 0, len(effort) > 0)
+        encoder = self._encoders.get(filled)
+        if encoder is None:
+            fields = tuple(f for f, on in zip(("position", "velocity", "effort"), filled) if on)
+            encoder = self._encoders[filled] = codec.JointStateEncoder(self.names, fields)
+        self._pub.put(encoder.encode(stamp_s, position, velocity, effort))
