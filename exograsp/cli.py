@@ -20,6 +20,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "exograsp.session_cli",
     "exograsp.emulate_cli",
     "recordings.cli",
+    "recordings.view_cli",
+    "exograsp.topic_cli",
     "sim_backend.cli",
     "learning.cli",
     "exograsp.secure",

@@ -9,7 +9,10 @@ from __future__ import annotations
 import argparse
 import functools
 import sys
+import time
 from pathlib import Path
+
+from recordings.play import add_play_parser
 
 
 def _handler(func):
@@ -60,6 +63,12 @@ def register(subparsers) -> None:
     p.add_argument("--save", type=Path, metavar="OUT.rrd", help="write an .rrd file instead of opening a viewer")
     p.add_argument("--serve", action="store_true", help="serve to a web browser instead of spawning the viewer")
     p.add_argument("--force", action="store_true", help="overwrite an existing --save file")
+    p.add_argument("--start", default=None, metavar="S|eN",
+                   help="replay from S seconds after the first message, or from episode N's start (e.g. e2)")
+    p.add_argument("--end", default=None, metavar="S|eN",
+                   help="replay until S seconds after the first message, or until episode N's stop")
+    p.add_argument("--rate-hz", type=float, default=None, metavar="HZ",
+                   help="decimate each topic to at most HZ (default: every message)")
     p.set_defaults(func=_handler(_replay))
 
     p = subparsers.add_parser(
@@ -75,6 +84,10 @@ def register(subparsers) -> None:
     p.add_argument("--max-age", type=float, default=0.1, metavar="S",
                    help="refuse marks whose newest hand state is older than S seconds (default 0.1)")
     p.add_argument("--force", action="store_true", help="overwrite an existing export in DIR")
+    p.add_argument("--format", choices=("grasps", "lerobot"), default="grasps",
+                   help="grasps: one Parquet row per stable grasp (default); lerobot: a LeRobot v3 dataset of "
+                        "whole episodes (docs/recordings.md)")
+    p.add_argument("--fps", type=float, default=30.0, help="frame rate of --format lerobot (default 30)")
     p.add_argument("--strict", action="store_true",
                    help="abort on the first recording that cannot be exported (default: report it and skip it)")
     p.set_defaults(func=_handler(_export))
@@ -118,6 +131,7 @@ def register(subparsers) -> None:
     p.add_argument("--label", default="", help="Feix taxonomy label of the episodes started here")
     add_bus_arguments(p)
     p.set_defaults(func=_handler(_keys))
+    add_play_parser(sub, _handler)
     p = sub.add_parser("repair", help="recover a truncated recording into a new valid file")
     p.add_argument("file", type=Path, metavar="FILE.mcap")
     p.add_argument("--out", type=Path, default=None, help="output (default FILE.repaired.mcap; never FILE itself)")
@@ -197,22 +211,9 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from recordings.replay import replay
+    from recordings.replay import run_cli
 
-    summary = replay(args.file, save=args.save, serve=args.serve, force=args.force, progress=True)
-    where = args.save or ("the web viewer" if args.serve else "the Rerun viewer")
-    print(f"replayed {args.file} to {where}: {len(summary['joints_animated'])} hand joints animated, "
-          f"{len(summary['plots'])} plot groups, {summary['episodes']} episodes")
-    if args.serve:
-        import time
-
-        print(f"open {summary['viewer_url']} in a browser; Ctrl-C to stop serving", flush=True)
-        try:
-            while True:
-                time.sleep(1)
-        except KeyboardInterrupt:
-            pass
-    return 0
+    return run_cli(args)
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -220,6 +221,10 @@ def _export(args: argparse.Namespace) -> int:
 
     from recordings.export import ExportFilter, export
 
+    if args.format == "lerobot":
+        from recordings.lerobot_export import run_cli
+
+        return run_cli(args)
     skipped: list[str] = []
     path = export(args.sessions, args.out, ExportFilter(args.label, args.outcome, args.max_age), force=args.force,
                   strict=args.strict, skipped=skipped)
