@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs what exograsp needs on a fresh Debian machine: the system library open3d loads
-# (libusb-1.0-0), EGL/OSMesa for MuJoCo's offscreen pictures, a .venv with Python 3.11, and the package with its test and benchmark
-# extras in editable mode. Safe to run again: each step is skipped when already done.
+# (libusb-1.0-0), EGL/OSMesa for MuJoCo's offscreen pictures, a .venv with Python 3.11, and
+# the package with its test and benchmark extras in editable mode. Safe to run again: each step is skipped when already done.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -16,14 +16,6 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1' || ! ldconfig -p 2>/dev/nul
     SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
     $SUDO apt-get update -qq
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libegl1 libgl1-mesa-dri libosmesa6
-fi
-
-# EGL and OSMesa: MuJoCo's offscreen renderers (MUJOCO_GL=egl / osmesa, `exograsp synergies report`)
-if ! ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1' || ! ldconfig -p 2>/dev/null | grep -q 'libOSMesa.so'; then
-    echo "[setup] installing Debian's libegl1 and libosmesa6 (offscreen rendering)"
-    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-    $SUDO apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libegl1 libosmesa6
 fi
 
 PYTHON=${PYTHON:-python3.11}
