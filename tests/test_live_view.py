@@ -8,6 +8,7 @@ import subprocess
 
 import pytest
 
+from recordings.reader import Recording
 from tests.test_replay import entity_rows
 from tests.test_recorder import rerun_cli
 from tests.test_session import calibration_dir  # noqa: F401  (fixture)
@@ -37,6 +38,9 @@ def test_session_view_save_streams_every_entity(tmp_path, calibration_dir):  # n
     assert not missing, (missing, sorted(rows))
     assert any(e.startswith("/plots/status/") for e in rows)
     assert any(e.startswith("/hand/") and "visual" in e for e in rows) or any("svh" in e for e in rows)
-    # decimated to 30 Hz: a 200 Hz topic gives at most ~30 rows a second of the session
-    assert rows["/plots/contact_currents/Pinky"] <= 31 * 6
+    # decimated to 30 Hz: a 200 Hz topic gives at most 30/200 of its recorded messages as rows
+    # (the view also runs through start-up and shutdown, so count against the recording)
+    with Recording(next(p for p in tmp_path.glob("*.mcap") if not p.name.endswith(".edits.mcap"))) as rec:
+        recorded = rec.message_counts["exograsp/hand/channel_states"]
+    assert 0 < rows["/plots/contact_currents/Pinky"] <= recorded * 30 / 200 * 1.1 + 5, recorded
     assert any(e.startswith("/container/") for e in rows)  # the blueprint was sent
