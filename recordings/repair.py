@@ -20,7 +20,7 @@ from mcap.writer import CompressionType, Writer
 
 from recordings.errors import RecordingError
 from recordings.mcap_writer import ensure_new_output, metadata_strings
-from recordings.reader import check_magic
+from recordings.reader import PROFILE, check_magic
 
 log = logging.getLogger(__name__)
 
@@ -113,7 +113,8 @@ def repair(path: str | Path, out: str | Path | None = None, *, force: bool = Fal
     dst_file = open(dst, "wb")
     try:
         writer = Writer(dst_file, compression=CompressionType.ZSTD)
-        writer.start(profile=header.profile, library=header.library)
+        # exograsp writes the ros2 profile; a damaged header byte must not make the copy foreign
+        writer.start(profile=PROFILE, library=header.library)
         schema_ids, channel_ids = {}, {}
 
         def channel_for(cid: int) -> int | None:
