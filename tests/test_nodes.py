@@ -219,19 +219,20 @@ def test_real_sim_hand_in_lockstep_follows_commands_and_publishes_object_pose():
 def test_exo_node_applies_commands_through_port_controller_and_zeroes_when_stale():
     clock, bus = SimClock(), LocalBus()
     drv, pc = ExoTestDouble(clock), HalvingPortController()
-    node = ExoNode(drv, bus, clock, ExoNodeConfig(command_timeout_s=0.0505), port_controller=pc,
+    # the node's loop sees a command at its next poll (1 ms after it was sent): the timeout runs from there
+    node = ExoNode(drv, bus, clock, ExoNodeConfig(command_timeout_s=0.0495), port_controller=pc,
                    limits=ExoLimits(torque_max_nm=(0.5,) * 5))
     got = record(bus, "exograsp/exo/*")
     node.step()
     assert drv.torques[-1].tolist() == [0.0] * 5  # no command yet: zero torque
     send(bus, topics.EXO_MOTOR_COMMANDS, uhex.ACTUATOR_FULL_NAMES, effort=[0.2, 0.4, -0.2, 2.0, 0.0])
-    for _ in range(50):  # within the 50.5 ms timeout: the command is re-applied every cycle
+    for _ in range(50):  # within the 49.5 ms timeout: the command is re-applied every cycle
         clock.advance_s(0.001)
         node.step()
     assert pc.calls == 50
     np.testing.assert_allclose(drv.torques[-1], [0.1, 0.2, -0.1, 0.5, 0.0])  # halved, then clipped at 0.5
     assert node.counters()["torques_clipped"] == 50
-    clock.advance_s(0.001)  # now 51 ms old: stale
+    clock.advance_s(0.001)  # now 50 ms since the node saw it: stale
     node.step()
     assert drv.torques[-1].tolist() == [0.0] * 5 and pc.calls == 50
     assert node.counters()["stale_cycles"] == 2 and pc.observed == 2  # stale: observed only

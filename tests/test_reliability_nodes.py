@@ -21,7 +21,7 @@ from hardware.clock import SimClock
 from teleop.bus import codec, topics
 from teleop.bus import LocalBus
 from teleop.nodes import HandNode
-from teleop.nodes.node import COMMAND_BURST, MAX_COMMAND_RATE_HZ, CommandBudget
+from teleop.nodes.node import COMMAND_BURST, MAILBOX_CAPACITY, MAX_COMMAND_RATE_HZ, CommandBudget
 from tests.test_nodes import HandTestDouble, send
 
 
@@ -39,22 +39,41 @@ def test_hand_node_sheds_a_flood_and_counts_it():
     clock, bus = SimClock(), LocalBus()
     drv = HandTestDouble(clock)
     node = HandNode(drv, bus, clock)
-    for k in range(1000):  # 1000 commands at one instant: only the burst gets in
+    for k in range(1000):  # 1000 commands at one instant, polled every 100: only the burst gets in
         send(bus, topics.HAND_COMMANDS, [], position=np.full(9, 0.001 * k))
+        if k % 100 == 99:
+            node.inbox.poll()
     c = node.counters()
     assert c["commands_received"] == COMMAND_BURST and c["commands_shed"] == 1000 - COMMAND_BURST
     node.step()
-    np.testing.assert_allclose(drv.target, 0.001 * (COMMAND_BURST - 1))  # the newest accepted one
+    np.testing.assert_allclose(drv.target, 0.001 * 99)  # the first poll's newest: the oldest are shed
     # at the nominal rate (100 Hz) nothing is shed
     for k in range(100):
         clock.advance_s(0.01)
         send(bus, topics.HAND_COMMANDS, [], position=np.full(9, 0.2))
+        node.inbox.poll()
     assert node.counters()["commands_shed"] == 1000 - COMMAND_BURST
     for k in range(1000):  # nor at the teleop node's 1 kHz, with 0.5 ms of jitter
         clock.advance_s(0.001 + (0.0005 if k % 2 else -0.0005))
         send(bus, topics.HAND_COMMANDS, [], position=np.full(9, 0.2))
+        node.inbox.poll()
     assert node.counters()["commands_shed"] == 1000 - COMMAND_BURST
     assert MAX_COMMAND_RATE_HZ == 1.25 * topics.TELEOP_MAX_RATE_HZ
+
+
+def test_an_inbox_keeps_the_newest_mailbox_capacity_payloads_between_polls():
+    """Past its capacity the mailbox drops the oldest (uncounted); the budget sheds the oldest
+    of the rest (counted): the loop still gets the newest command."""
+    clock, bus = SimClock(), LocalBus()
+    drv = HandTestDouble(clock)
+    node = HandNode(drv, bus, clock)
+    for k in range(3 * MAILBOX_CAPACITY):
+        send(bus, topics.HAND_COMMANDS, [], position=np.full(9, 0.0005 * k))
+    node.step()
+    c = node.counters()
+    assert c["commands_received"] == COMMAND_BURST
+    assert c["commands_shed"] == MAILBOX_CAPACITY - COMMAND_BURST
+    np.testing.assert_allclose(drv.target, 0.0005 * (3 * MAILBOX_CAPACITY - 1))
 
 
 def _free_endpoint() -> str:

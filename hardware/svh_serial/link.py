@@ -181,7 +181,7 @@ class SerialLink:
             try:
                 self._serial.write(frame)
             except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
-                self._lose(f"write failed: {exc}")
+                self._lose(f"port closed or device gone (on write): {exc}")
                 self._check_alive()
             self._last_tx_s = out.sent_s = time.perf_counter()
             self.sent += 1

@@ -11,6 +11,11 @@ Callbacks get ``(key: str, payload: bytes)``. They must be short; an exception i
 never reaches Zenoh (or the publisher, on a ``LocalBus``): it is caught, counted in
 ``callback_errors`` and logged.
 
+A loop that polls instead takes a mailbox: ``bus.mailbox(key_expr, capacity)`` keeps the newest
+``capacity`` samples (older ones are dropped) and ``drain()`` hands them over, oldest first.
+On Zenoh the samples wait in a ring buffer on the transport's side: no Python runs per
+sample, so a flood of messages costs the polling loop only what it drains.
+
 Zenoh default (no endpoints given): peer mode, multicast scouting off, *rendezvous* on
 ``BusConfig.rendezvous`` (``tcp/127.0.0.1:7447``): the first process listens there, later
 ones connect to it and listen on a free loopback port; gossip scouting then links every
@@ -23,6 +28,7 @@ import argparse
 import json
 import logging
 import threading
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -129,6 +135,11 @@ class _BusBase:
         self.close()
 
 
+def _check_capacity(capacity: int) -> None:
+    if not (isinstance(capacity, int) and capacity >= 1):
+        raise BusError(f"a mailbox holds at least one sample; got capacity={capacity!r}")
+
+
 # ---------------------------------------------------------------------------- Zenoh
 
 
@@ -149,6 +160,23 @@ class ZenohPublisher:
 class ZenohSubscription:
     def __init__(self, subscriber) -> None:
         self._sub = subscriber
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class ZenohMailbox:
+    """Newest ``capacity`` samples of a subscription in Zenoh's ring channel."""
+
+    def __init__(self, subscriber) -> None:
+        self._sub = subscriber
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        """Every waiting ``(key, payload)``, oldest first (empty when none)."""
+        out, try_recv = [], self._sub.try_recv
+        while (sample := try_recv()) is not None:
+            out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        return out
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -221,6 +249,16 @@ class ZenohBus(_BusBase):
         self._owned.append(sub)
         return sub
 
+    def mailbox(self, key_expr: str, capacity: int) -> ZenohMailbox:
+        self._check_open()
+        _check_capacity(capacity)
+        try:
+            box = ZenohMailbox(self._session.declare_subscriber(key_expr, self._zenoh.handlers.RingChannel(capacity)))
+        except self._zenoh.ZError as exc:
+            raise BusError(f"cannot subscribe to {key_expr!r}: {exc}") from None
+        self._owned.append(box)
+        return box
+
     def close(self) -> None:
         if self._closed:
             return
@@ -269,6 +307,26 @@ class LocalSubscription:
         self._bus._unsubscribe(self._entry)
 
 
+class LocalMailbox:
+    """Newest ``capacity`` payloads put on a ``LocalBus`` since the last ``drain()``."""
+
+    def __init__(self, capacity: int) -> None:
+        self._waiting: deque[tuple[str, bytes]] = deque(maxlen=capacity)
+        self.subscription: LocalSubscription | None = None
+
+    def __call__(self, key: str, payload: bytes) -> None:
+        self._waiting.append((key, payload))
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        out = list(self._waiting)
+        self._waiting.clear()
+        return out
+
+    def close(self) -> None:
+        if self.subscription is not None:
+            self.subscription.close()
+
+
 class LocalBus(_BusBase):
     """In-process bus: ``put`` calls every matching subscriber before it returns, in
     subscription order (deterministic; used by lockstep runs and tests)."""
@@ -299,6 +357,12 @@ class LocalBus(_BusBase):
             self._subs.append(entry)
             self._routes.clear()
         return LocalSubscription(self, entry)
+
+    def mailbox(self, key_expr: str, capacity: int) -> LocalMailbox:
+        _check_capacity(capacity)
+        box = LocalMailbox(capacity)
+        box.subscription = self.subscribe(key_expr, box)
+        return box
 
     def _unsubscribe(self, entry) -> None:
         with self._lock:

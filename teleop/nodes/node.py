@@ -121,6 +121,9 @@ def every_n_cycles(rate_hz: float, publish_hz: float, what: str) -> int:
 MAX_COMMAND_RATE_HZ = 1.25 * topics.TELEOP_MAX_RATE_HZ
 #: Commands accepted back to back before the rate budget applies.
 COMMAND_BURST = 20
+#: Payloads a command inbox keeps between two polls (a 1 kHz loop polls every 1 ms: a
+#: 200 kHz flood before the transport drops any uncounted).
+MAILBOX_CAPACITY = 200
 
 
 class CommandBudget:
@@ -136,22 +139,31 @@ class CommandBudget:
         self.shed = 0
 
     def take(self, now_s: float) -> bool:
+        """One token for one command (False: shed, counted)."""
+        return self.take_up_to(now_s, 1) == 1
+
+    def take_up_to(self, now_s: float, n: int) -> int:
+        """Tokens for up to ``n`` commands arrived together; the rest (``n`` minus the
+        returned count) are shed and counted."""
         if self._t_s is not None:
             self._tokens = min(self.burst, self._tokens + self.rate_hz * max(now_s - self._t_s, 0.0))
         self._t_s = now_s
-        if self._tokens >= 1.0:
-            self._tokens -= 1.0
-            return True
-        self.shed += 1
-        return False
+        k = min(n, int(self._tokens))
+        self._tokens -= k
+        self.shed += n - k
+        return k
 
 
 class JointCommandInbox:
     """Newest valid command of a JointState topic, validated on arrival.
 
+    Payloads wait in a bus mailbox (the newest ``MAILBOX_CAPACITY``) until the loop reads
+    ``latest`` or calls ``fresh()``/``poll()``: no node code runs on the transport's thread.
     A flood is shed before decoding: past ``budget`` (a ``CommandBudget``, 1 kHz and bursts
-    of 20 by default) payloads are dropped and counted in ``budget.shed``, so a flood costs
-    the node's loop almost nothing.
+    of 20 by default) the oldest payloads of a poll are dropped and counted in ``budget.shed``
+    (the newest is never the one shed), so a flood costs
+    the node's loop almost nothing (past the mailbox's capacity per cycle the transport drops
+    the oldest, uncounted).
 
     A command is valid when its ``field`` (``'position'`` or ``'effort'``) has one finite
     value per expected name, and its ``names`` are empty (values in ``names`` order) or
@@ -168,16 +180,28 @@ class JointCommandInbox:
         self.watchdog = Watchdog(timeout_s, clock)
         self.rejects = codec.RejectCounter(logger)
         self.received = 0
-        #: ``(values (N,), stamp_s, sequence)`` of the newest valid command, or None.
-        self.latest: tuple[np.ndarray, float, int] | None = None
+        self._latest: tuple[np.ndarray, float, int] | None = None
         self._latest_js: codec.JointStateArrays | None = None
         self._index = {n: i for i, n in enumerate(self.names)}
         self._sorted_names = sorted(self.names)
-        self._sub = bus.subscribe(key, self._on_payload)
+        self._box = bus.mailbox(key, MAILBOX_CAPACITY)
+
+    @property
+    def latest(self) -> tuple[np.ndarray, float, int] | None:
+        """``(values (N,), stamp_s, sequence)`` of the newest valid command, or None."""
+        self.poll()
+        return self._latest
+
+    def poll(self) -> None:
+        """Take in the waiting payloads, oldest first; past the budget the oldest are shed."""
+        waiting = self._box.drain()
+        if not waiting:
+            return
+        k = self.budget.take_up_to(self.clock.now_s(), len(waiting))
+        for key, payload in waiting[len(waiting) - k:]:
+            self._on_payload(key, payload)
 
     def _on_payload(self, key: str, payload: bytes) -> None:
-        if not self.budget.take(self.clock.now_s()):
-            return
         try:
             js = codec.decode_joint_state(payload)
             values = self._values(js, self.field)
@@ -185,7 +209,7 @@ class JointCommandInbox:
             self.rejects.reject(key, str(exc))
             return
         self.received += 1
-        self.latest = (values, js.stamp_s, self.received)
+        self._latest = (values, js.stamp_s, self.received)
         self._latest_js = js
         self.watchdog.feed()
 
@@ -221,7 +245,7 @@ class JointCommandInbox:
         return self.latest is not None and not self.watchdog.expired()
 
     def close(self) -> None:
-        self._sub.close()
+        self._box.close()
 
 
 class JointStatePublisher:
