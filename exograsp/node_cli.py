@@ -127,6 +127,26 @@ def low_level_gil_switch(interval_s: float = 2e-4) -> None:
     sys.setswitchinterval(interval_s)
 
 
+def loop_thread_only_real_time() -> int:
+    """Give every thread of this process but the calling one (the node's loop) the normal
+    policy back; returns how many were changed. A node started under ``SCHED_FIFO`` has its
+    transport threads (Zenoh's, created at ``zenoh.open``) inherit it: at the loop's own
+    priority they would run a message flood to the end before the loop gets its CPU back."""
+    if not _real_time_scheduled():
+        return 0
+    me, changed = threading.get_native_id(), 0
+    for tid in map(int, os.listdir("/proc/self/task")):
+        if tid == me:
+            continue
+        try:
+            if os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR):
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                changed += 1
+        except OSError:  # the thread ended meanwhile
+            continue
+    return changed
+
+
 def _real_time_scheduled() -> bool:
     """This process runs under ``SCHED_FIFO`` or ``SCHED_RR`` (as 'exograsp session' starts nodes)."""
     policy = getattr(os, "sched_getscheduler", None)
@@ -174,6 +194,7 @@ def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False) ->
                 while wait_ack and not (announcer.acked.wait(0.1) or stop.is_set()):
                     pass
                 print(json.dumps({"node": name, "event": "ready"}), flush=True)
+                log.info("node %s: %d helper threads back to the normal policy", name, loop_thread_only_real_time())
                 stats = run_realtime([node], stop, duration_s=duration_s, clock=clock, on_cycle=built.on_cycle)
             finally:
                 announcer.close()
