@@ -27,6 +27,7 @@ from pathlib import Path
 from exograsp.paths import calibration_path, session_paths
 from exograsp.processes import Child, StatusBoard, free_tcp_port
 from exograsp.spec import SessionSpec
+from exograsp.supervisor import Supervisor
 from exograsp.spec_io import spec_to_toml, write_spec
 from hardware.clock import WallClock
 from sim_backend.svh_model import urdf_path
@@ -104,7 +105,8 @@ class RealtimeResult:
     """What a real-time session observed: the recording and spec paths, the nodes' final
     summaries (counters, loop ``rate`` statistics, passivity), their READY messages (with
     the ``configs`` each built), every STATUS and EVENTS message, and the children that
-    died before the end (name → exit code)."""
+    died before the end (name → exit code of the first death; ``restarts``: name →
+    ``{"deaths", "restarts", "down"}``, see ``exograsp.supervisor``)."""
 
     recording: Path | None
     spec_path: Path
@@ -114,6 +116,7 @@ class RealtimeResult:
     events: list[dict]
     died: dict[str, int]
     calibrated_now: bool
+    restarts: dict[str, dict] = dataclasses.field(default_factory=dict)
 
 
 class RealtimeSession:
@@ -150,6 +153,19 @@ class RealtimeSession:
                       fifo_priority=fifo)
         self.children[name] = child
         return child
+
+    def respawn(self, name: str) -> Child:
+        """Start node ``name`` again as it was started (its log so far kept as
+        ``<name>.<n>.log``); it waits for its acknowledgement (``exograsp.supervisor``)."""
+        old = self.children[name]
+        old.stop()  # already dead: closes its log
+        n = sum(1 for _ in self.paths.logs.glob(f"{name}.*.log")) + 1
+        old.log_path.rename(old.log_path.with_name(f"{name}.{n}.log"))
+        return self._spawn(name, self.paths.spec, argv=old.argv)
+
+    def rejoin_command(self, name: str) -> str:
+        """The command line that starts node ``name`` by hand so that it rejoins this session."""
+        return f"exograsp node {name} --spec {self.paths.spec} --connect {self._hub}"
 
     def _wait(self, board: ReadyBoard, what: str, predicate, children) -> None:
         """Block until ``predicate(board.ready)``; a dead child or the timeout is an error."""
@@ -209,7 +225,6 @@ class RealtimeSession:
         """The whole session; ``on_tick(t_s, session)`` is called about every 0.1 s
         (tests use it to inject faults)."""
         clock = WallClock()
-        died: dict[str, int] = {}
         tty = hasattr(self.status_stream, "isatty") and self.status_stream.isatty()
         with ZenohBus(self.bus_config) as bus:
             board, ready = StatusBoard(bus), ReadyBoard(bus)
@@ -241,16 +256,14 @@ class RealtimeSession:
                 if spec.recorder.enabled:
                     ready.ack(["recorder"])
                 self._start_operator(ready)
+                supervisor = Supervisor(self, bus, ready, spec.process.max_restarts, self.status_stream,
+                                        sim_exo=spec.exo.driver == "sim")
                 t0 = time.monotonic()
                 next_line = 0.0
                 while (t_s := time.monotonic() - t0) < spec.session.duration_s:
                     if on_tick is not None:
                         on_tick(t_s, self)
-                    for name, child in self.children.items():
-                        if not child.alive() and name not in died:
-                            died[name] = child.proc.returncode
-                            print(f"\n{name} node exited (code {child.proc.returncode}) at t={t_s:.1f}s",
-                                  file=self.status_stream)
+                    supervisor.check(t_s)
                     if t_s >= next_line:
                         line = board.line(t_s, self.children)
                         print(("\r" + line) if tty else line, end="" if tty else "\n", file=self.status_stream,
@@ -266,7 +279,7 @@ class RealtimeSession:
             result = RealtimeResult(
                 recording=self.paths.recording if spec.recorder.enabled else None, spec_path=spec_path,
                 summaries={n: ch.summary or {} for n, ch in self.children.items()}, ready=dict(ready.ready),
-                statuses=list(board.statuses), events=list(board.events), died=died,
-                calibrated_now=calibrated_now)
+                statuses=list(board.statuses), events=list(board.events), died=supervisor.died,
+                calibrated_now=calibrated_now, restarts=supervisor.summary())
         return result
 

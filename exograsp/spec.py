@@ -245,7 +245,9 @@ class ProcessSpec:
     ``low_level_fifo_priority`` their SCHED_FIFO priority (50; 0 = normal);
     ``teleop_fifo_priority`` (40); ``recorder_nice`` (-10: the recorder keeps up with the
     1 kHz topics when other work loads the machine; not real time, whose budget the loops need);
-    ``ready_timeout_s``: how long a child or the recorder may take to report ready (60 s)."""
+    ``ready_timeout_s``: how long a child or the recorder may take to report ready (60 s);
+    ``max_restarts``: how many times a node process that dies mid-session is restarted (3;
+    0 = never; see ``exograsp.supervisor``)."""
 
     low_level_nice: int = -10
     low_level_cpus: tuple[int, ...] = (0, 1)
@@ -253,6 +255,11 @@ class ProcessSpec:
     teleop_fifo_priority: int = 40
     recorder_nice: int = -10
     ready_timeout_s: float = 60.0
+    max_restarts: int = 3
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.max_restarts, int) and self.max_restarts >= 0):
+            raise SpecError(f"process.max_restarts must be an integer >= 0, got {self.max_restarts!r}")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,155 @@
+"""Node processes that die mid-session are restarted within a budget and rejoin
+(``exograsp.supervisor``): unit level with real short-lived processes, and a real-time
+session whose exo process is killed with SIGKILL."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from exograsp.processes import Child
+from exograsp.supervisor import Supervisor
+from teleop.bus import LocalBus, codec, topics
+from teleop.bus.handshake import ReadyBoard
+
+
+class _Session:
+    """What a supervisor needs of a session: children, respawn, the rejoin command."""
+
+    def __init__(self, log_dir: Path, argv: list[str]) -> None:
+        self.log_dir, self.argv = log_dir, argv
+        self.children = {"hand": Child("hand", argv, log_dir), "recorder": Child("recorder", argv, log_dir)}
+        self.respawned: list[str] = []
+
+    def respawn(self, name: str) -> Child:
+        self.respawned.append(name)
+        self.children[name] = Child(name, self.argv, self.log_dir)
+        return self.children[name]
+
+    def rejoin_command(self, name: str) -> str:
+        return f"exograsp node {name} --spec X --connect tcp/127.0.0.1:1"
+
+
+def _until(pred, timeout_s: float = 10.0) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end and not pred():
+        time.sleep(0.02)
+    return pred()
+
+
+def test_a_dead_node_is_restarted_up_to_the_budget_and_each_death_and_return_is_an_event(tmp_path):
+    bus = LocalBus()
+    events: list[dict] = []
+    bus.subscribe(topics.EVENTS, lambda k, p: events.append(codec.json_from_payload(p)))
+    acks: list[dict] = []
+    bus.subscribe(topics.CONTROL, lambda k, p: acks.append(codec.json_from_payload(p)))
+    ready = ReadyBoard(bus)
+    session = _Session(tmp_path, [sys.executable, "-c", "import sys; sys.exit(3)"])
+    out = io.StringIO()
+    sup = Supervisor(session, bus, ready, max_restarts=2, status_stream=out)
+    for _ in range(3):  # each process exits at once: down, restarted, down, ...
+        assert _until(lambda: not session.children["hand"].alive())
+        sup.check(1.0)
+    assert session.respawned == ["hand", "hand"]  # the budget: 2 restarts, then it stays down
+    assert sup.died == {"hand": 3, "recorder": 3}
+    assert sup.summary()["hand"] == {"deaths": [3, 3, 3], "restarts": 2, "down": True}
+    assert sup.summary()["recorder"]["restarts"] == 0  # never restarted, only reported
+    downs = [e for e in events if e["kind"] == "node_down"]
+    assert [(e["node"], e["restarting"]) for e in downs] == [("hand", True), ("recorder", False), ("hand", True),
+                                                             ("hand", False)]
+    assert all(e["exit_code"] == 3 and e["source"] == "session" for e in downs)
+    assert "start it again with 'exograsp node hand --spec X --connect" in out.getvalue()
+    # the user starts it by hand: its READY makes it rejoin (acknowledged, one node_up event)
+    bus.publisher(topics.READY).put(codec.json_payload({"node": "hand", "event": "ready"}))
+    sup.check(2.0)
+    assert {"ack": ["hand"]} in acks
+    [up] = [e for e in events if e["kind"] == "node_up"]
+    assert up["node"] == "hand" and up["restart"] == 2 and up["down_s"] >= 0
+    assert sup.summary()["hand"]["down"] is False
+    for child in session.children.values():
+        child.stop()
+
+
+def test_max_restarts_must_be_a_count(tmp_path, capsys):
+    from exograsp.cli import main
+
+    assert main(["session", "--lockstep", "--out", str(tmp_path), "--set", "process.max_restarts=-1"]) != 0
+    assert "process.max_restarts must be an integer >= 0" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def calibration_dir(tmp_path_factory):
+    from exograsp.operator_calibration import save_calibration
+    from exograsp.paths import calibration_path
+    from exograsp.sim_scenario import virtual_calibration
+    from exograsp.spec_io import load_spec
+
+    d = tmp_path_factory.mktemp("calibration")
+    c = load_spec(values={"operator.calibration_dir": str(d)})
+    save_calibration(calibration_path(c), *virtual_calibration(c))
+    return d
+
+
+@pytest.mark.slow
+def test_a_killed_exo_process_is_restarted_and_the_session_and_its_recording_go_on(tmp_path, calibration_dir):
+    from exograsp.session import RealtimeSession
+    from exograsp.spec_io import load_spec
+    from recordings.mcap_writer import GAPS_METADATA
+    from recordings.reader import Recording
+    from recordings.recorder import new_session_id
+
+    spec = load_spec(values={"operator.calibration_dir": str(calibration_dir), "session.duration_s": 16.0,
+                             "scenario.object.name": "glass"})
+    out = io.StringIO()
+    session = RealtimeSession(spec, out_dir=tmp_path, session_id=new_session_id(), status_stream=out)
+    killed: dict = {}
+
+    def on_tick(t_s, s) -> None:
+        if t_s >= 3.0 and not killed:
+            killed["t"] = time.perf_counter()  # the nodes' clock (CLOCK_MONOTONIC)
+            killed["pid"] = s.children["exo"].proc.pid
+            os.kill(killed["pid"], signal.SIGKILL)
+
+    result = session.run(on_tick=on_tick)
+    t_kill = killed["t"]
+    text = out.getvalue()
+    assert result.restarts == {"exo": {"deaths": [-signal.SIGKILL], "restarts": 1, "down": False}}, text[-3000:]
+    assert "exo node exited (code -9)" in text and "restarting it (1 of 3)" in text and "exo node is back" in text
+    assert (tmp_path / "logs").exists() or session.paths.logs.exists()
+    assert (session.paths.logs / "exo.1.log").exists()  # the dead process's log is kept
+    [down] = [e for e in result.events if e.get("kind") == "node_down"]
+    [up] = [e for e in result.events if e.get("kind") == "node_up"]
+    assert down["node"] == up["node"] == "exo" and down["restarting"]
+    t_up = up["stamp_s"]
+    assert t_kill < down["stamp_s"] < t_up < t_kill + 12.0
+
+    # the teleop node's exo watchdog goes stale (the hand holds), then fresh again
+    stale = [s for s in result.statuses if t_kill + spec.teleop.exo_timeout_s + 0.3 < s["stamp_s"] < t_up - 0.2]
+    assert stale and all(s["watchdogs"]["exo"]["expired"] and s["hand_command"] == "held" for s in stale)
+    later = [s for s in result.statuses if s["stamp_s"] > t_up + 1.0]
+    assert later and not later[-1]["watchdogs"]["exo"]["expired"] and later[-1]["feedback"] == "on", later[-1:]
+    assert result.summaries["exo"]["counters"]["cycles"] > 1000  # the new process ran to the end
+    assert result.summaries["teleop"]["rate"]["cycles"] > 0
+
+    with Recording(result.recording) as rec:
+        exo = rec.joint_states(topics.EXO_JOINT_STATES)
+        cmd = rec.joint_states(topics.HAND_COMMANDS)
+        gaps = rec.metadata_values(GAPS_METADATA)
+        recorded = [e for e in rec.events() if e.get("kind") in ("node_down", "node_up")]
+    t = exo.log_time_ns * 1e-9
+    before = t[t < t_kill]
+    assert before.size > 200 * 2.0  # ~200 Hz from the start to the kill: nothing before the fault is lost
+    assert t_kill - before.max() < 0.1
+    assert np.sum(t > t_up) > 200 * 2.0  # and it records again after the return
+    assert any(a * 1e-9 < t_kill + 0.1 and b * 1e-9 > t_kill + 0.5 for a, b in gaps[topics.EXO_JOINT_STATES]), gaps
+    assert [e["kind"] for e in recorded] == ["node_down", "node_up"]
+    held = cmd.position[(cmd.stamp_s > t_kill + spec.teleop.exo_timeout_s + 0.3) & (cmd.stamp_s < t_up - 0.2)]
+    assert held.shape[0] > 20
+    np.testing.assert_allclose(held, np.broadcast_to(held[0], held.shape))
