@@ -86,6 +86,11 @@ def register(subparsers) -> None:
             add_can_arguments(g)
         if name == "teleop":
             g.add_argument("--feedback-gain", type=float, default=None, help="teleop.feedback_gain")
+            sp.add_argument("--ack", type=node_list, default=(), metavar="NODES",
+                            help="start a deployment by hand (what 'exograsp session' does): wait for the READY "
+                                 "of NODES (comma-separated, of hand,exo,recorder), and with 'recorder' until it "
+                                 "hears them, acknowledge them, start a sim exo's operator, then run; the one way "
+                                 "to start nodes run with --wait-ack in a secured deployment (docs/deployment.md)")
         sp.set_defaults(func=run_node)
 
 
@@ -98,6 +103,15 @@ def positive_seconds(text: str) -> float:
     if not (value > 0 and value != float("inf")):
         raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text}")
     return value
+
+
+def node_list(text: str) -> tuple[str, ...]:
+    """argparse type: comma-separated names of hand, exo, recorder."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    wrong = [n for n in names if n not in ("hand", "exo", "recorder")]
+    if wrong or not names:
+        raise argparse.ArgumentTypeError(f"expected names among hand,exo,recorder, got {text!r}")
+    return names
 
 
 def _driver_names(kind: str) -> list[str]:
@@ -162,13 +176,42 @@ def run_node(args) -> int:
     name = args.node_kind
     try:
         spec = load_spec(args.spec, [*node_sets(args), *bus_sets(args), *args.sets])
-        return _serve(name, spec, args.duration, args.wait_ack)
+        return _serve(name, spec, args.duration, args.wait_ack, getattr(args, "ack", ()))
     except (TeleopError, HardwareError, ValueError, ImportError) as exc:
         print(f"exograsp node {name}: error: {exc}", file=sys.stderr)
         return 2
 
 
-def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False) -> int:
+def acknowledge(bus, me: str, names: tuple[str, ...], timeout_s: float, sim_exo: bool) -> None:
+    """Start nodes ``names`` as a session does: once each reported READY (and the recorder,
+    when named, hears them and ``me``), acknowledge them and ``me``; then ask a sim exo's
+    operator to start (until it answers, at most 5 s). ``TeleopError`` after ``timeout_s``."""
+    import time
+
+    from teleop.bus.handshake import ReadyBoard
+    from teleop.errors import TeleopError
+
+    board = ReadyBoard(bus)
+    want = set(names) - {"recorder"}
+
+    def ready(r: dict) -> bool:
+        return set(names) <= set(r) and ("recorder" not in names or
+                                         want | {me} <= set(r["recorder"].get("heard", ())))
+    try:
+        if not board.wait_for(ready, timeout_s):
+            raise TeleopError(f"--ack: no READY from {', '.join(sorted(set(names) - set(board.ready)))} (or the "
+                              f"recorder did not hear them) within process.ready_timeout_s = {timeout_s:g} s")
+        board.ack([*names, me])
+        log.info("node %s: acknowledged %s", me, ", ".join(names))
+        t_end = time.monotonic() + 5.0
+        while sim_exo and "exo" in names and "operator" not in board.ready and time.monotonic() < t_end:
+            board.command(start_operator=True)
+            board.wait_for(lambda r: "operator" in r, 0.2)
+    finally:
+        board.close()
+
+
+def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False, ack: tuple[str, ...] = ()) -> int:
     from exograsp.build import build_nodes
     from hardware.clock import WallClock
     from teleop.bus import ZenohBus
@@ -191,6 +234,8 @@ def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False) ->
             announcer = Announcer(bus, name, lambda: {"configs": configs})
             log.info("node %s: %s", name, configs["node"])
             try:  # the session acknowledges once its recorder hears us: then the loop starts
+                if ack:
+                    acknowledge(bus, name, ack, spec.process.ready_timeout_s, spec.exo.driver == "sim")
                 while wait_ack and not (announcer.acked.wait(0.1) or stop.is_set()):
                     pass
                 print(json.dumps({"node": name, "event": "ready"}), flush=True)

@@ -198,3 +198,55 @@ def test_only_the_teleop_identity_moves_the_hand_and_the_exo(tmp_path):
             s.close()
     assert hand["counters"]["commands_received"] == n_teleop
     assert exo["counters"]["commands_received"] == n_teleop
+
+
+@pytest.mark.slow
+def test_a_secured_deployment_started_by_hand_is_acknowledged_by_the_teleop_node(tmp_path):
+    """docs/deployment.md, one machine: teleop (the router) with --ack, the devices with
+    --wait-ack and the recorder, each with --secure: the devices start only on teleop's
+    acknowledgement, the sim operator starts, and the recording holds teleop's commands."""
+    from exograsp.operator_calibration import save_calibration
+    from exograsp.paths import calibration_path
+    from exograsp.sim_scenario import virtual_calibration
+    from exograsp.spec_io import load_spec
+    from recordings.reader import Recording
+
+    d, cal = tmp_path / "deploy", tmp_path / "calibration"
+    secure.init(d, [_free_endpoint()])
+    spec = load_spec(values={"operator.calibration_dir": str(cal)})
+    save_calibration(calibration_path(spec), *virtual_calibration(spec))
+    common = ["--secure", str(d), "--set", f'operator.calibration_dir="{cal}"']
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+    def start(*argv: str) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, "-m", "exograsp", *argv], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env)
+
+    procs = {"teleop": start("node", "teleop", "--ack", "hand,exo,recorder", *common)}
+    try:
+        time.sleep(1.0)  # the router first (clients cannot open a session without it)
+        procs["hand"] = start("node", "hand", "--driver", "sim", "--wait-ack", *common)
+        procs["exo"] = start("node", "exo", "--driver", "sim", "--wait-ack", *common)
+        procs["recorder"] = start("record", "--out", str(tmp_path / "s"), "--session-id", "byhand",
+                                  "--secure", str(d))
+        for name in ("teleop", "hand", "exo"):  # each prints "ready" once its loop starts
+            line = procs[name].stdout.readline()
+            assert '"ready"' in line, (name, line, procs[name].stderr.read()[-2000:] if procs[name].poll() else "")
+        time.sleep(4.0)
+        out = {}
+        for name in ("teleop", "exo", "hand", "recorder"):
+            procs[name].send_signal(signal.SIGINT)
+            out[name] = procs[name].communicate(timeout=60)[0]
+            assert procs[name].returncode == 0, (name, out[name][-2000:])
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    summary = {n: json.loads(out[n].strip().splitlines()[-1]) for n in ("teleop", "hand", "exo")}
+    assert summary["hand"]["counters"]["commands_received"] > 100  # teleop's commands reached the hand
+    assert summary["exo"]["counters"]["commands_received"] > 100
+    with Recording(tmp_path / "s" / "byhand.mcap") as rec:
+        counts = rec.message_counts
+        events = rec.events()
+    assert counts[topics.HAND_COMMANDS] > 100 and counts[topics.EXO_JOINT_STATES] > 500
+    assert any(e.get("source") == "operator" for e in events), events[:5]  # the operator was started
