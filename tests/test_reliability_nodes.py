@@ -14,8 +14,8 @@ import time
 import numpy as np
 import pytest
 
-FLOOD = int(os.environ.get('FLOOD', '1'))
-
+from exograsp.processes import scheduling
+from exograsp.spec import ProcessSpec
 from hardware import svh
 from hardware.clock import SimClock
 from teleop.bus import codec, topics
@@ -83,14 +83,17 @@ def _free_endpoint() -> str:
 
 
 def _hand_node_under(flood_hz: float, duration_s: float = 2.5) -> tuple[dict, int]:
-    """Run a sim hand node process while a raw Zenoh client publishes valid hand commands at
-    ``flood_hz`` (bursts of 100); return the node's final summary and the commands sent."""
+    """Run a sim hand node process, scheduled as 'exograsp session' runs it (SCHED_FIFO at
+    the spec's priority), while a raw Zenoh client publishes valid hand commands at
+    ``flood_hz`` (bursts of 100); return the node's final summary (``fifo``: whether the
+    system granted the real-time policy) and the commands sent."""
     import zenoh
 
     endpoint = _free_endpoint()
     proc = subprocess.Popen([sys.executable, "-m", "exograsp", "node", "hand", "--driver", "sim",
                              "--listen", endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                            preexec_fn=scheduling(0, None, ProcessSpec.low_level_fifo_priority))
     sent = 0
     try:
         conf = zenoh.Config()
@@ -118,11 +121,12 @@ def _hand_node_under(flood_hz: float, duration_s: float = 2.5) -> tuple[dict, in
             time.sleep(0.3)
         cpu_s = _cpu_s(proc.pid)
         proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    return {**json.loads(out.strip().splitlines()[-1]), "cpu_s": cpu_s}, sent
+    fifo = "cannot raise the priority" not in err
+    return {**json.loads(out.strip().splitlines()[-1]), "cpu_s": cpu_s, "fifo": fifo}, sent
 
 
 def _cpu_s(pid: int) -> float:
@@ -135,11 +139,14 @@ def _cpu_s(pid: int) -> float:
 @pytest.mark.slow
 def test_a_20_khz_command_flood_is_shed_and_costs_the_hand_loop_no_deadline():
     """The flood's cost is measured against the same node without it: CPU time (without
-    shedding a 20 kHz flood costs the node ~0.7 s of CPU per second and 29 % overruns; with
-    it ~0.2 s), and overruns (on this shared 2-core machine the quiet loop itself overruns
-    several %; benchmarks/command_flood.py gives the absolute figures). Since the nodes hand
-    the GIL over every 0.2 ms (for the 1 kHz loops' latency) a 20 kHz flood's callbacks add
-    5-6 points of overruns on a quiet machine (2-3 points before): bounded here at 8."""
+    shedding a 20 kHz flood costs the node ~0.7 s of CPU per second; the mailbox and the
+    budget leave ~0.1 s), and overruns. The node runs as a session runs it, under SCHED_FIFO:
+    only its loop thread keeps that policy (Zenoh's threads, which take the flood in, run at
+    the normal one; when they inherited FIFO they took the flood at the loop's own priority).
+    Then the flood costs the loop < 1 point of overruns on a quiet machine (bounded here at 3,
+    docs/reliability.md has the figures). Where the system refuses SCHED_FIFO the loop shares
+    two cores with the flooding client and Zenoh's threads under the normal scheduler: the
+    old bound of 8 points applies."""
     quiet, _ = _hand_node_under(0.0)
     flood, sent = _hand_node_under(20_000.0)
     c = flood["counters"]
@@ -150,7 +157,8 @@ def test_a_20_khz_command_flood_is_shed_and_costs_the_hand_loop_no_deadline():
     assert c["commands_shed"] > 0.8 * arrived, (c, sent)
     assert c["commands_received"] <= MAX_COMMAND_RATE_HZ * 3.5 + COMMAND_BURST
     frac = {name: s["rate"]["overruns"] / s["rate"]["cycles"] for name, s in (("quiet", quiet), ("flood", flood))}
-    assert frac["flood"] <= frac["quiet"] + 0.08, frac
+    bound = 0.03 if quiet["fifo"] and flood["fifo"] else 0.08
+    assert frac["flood"] <= frac["quiet"] + bound, (frac, quiet["fifo"])
     assert flood["cpu_s"] - quiet["cpu_s"] < 0.4 * 2.5, (flood["cpu_s"], quiet["cpu_s"])
 
 
@@ -171,3 +179,37 @@ def test_a_1000_nm_exo_command_is_clipped_to_the_actuator_limit_and_counted_at_t
     limit = np.abs(node.last_torque_nm).max()
     assert 0 < limit < 1.0 and node.last_torque_nm[3] == 0.0
     np.testing.assert_allclose(node.last_torque_nm, [limit, -limit, limit, 0.0, limit])
+
+
+_LOOP_THREAD_ONLY = """
+import json, os, threading, zenoh
+from exograsp.node_cli import loop_thread_only_real_time
+os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+conf = zenoh.Config()
+conf.insert_json5("scouting/multicast/enabled", "false")
+session = zenoh.open(conf)  # its runtime threads inherit SCHED_FIFO
+started = threading.Event()
+t = threading.Thread(target=lambda: (started.set(), threading.Event().wait(2.0)), daemon=True)
+t.start(); started.wait()
+policies = lambda: {int(tid): os.sched_getscheduler(int(tid)) for tid in os.listdir("/proc/self/task")}
+before = policies()
+changed = loop_thread_only_real_time()
+after = policies()
+me = threading.get_native_id()
+print(json.dumps([sum(p == os.SCHED_FIFO for p in before.values()), changed, after[me] == os.SCHED_FIFO,
+                  sum(p == os.SCHED_FIFO for tid, p in after.items() if tid != me)]))
+session.close()
+"""
+
+
+def test_a_real_time_node_keeps_fifo_for_its_loop_thread_only():
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except PermissionError:
+        pytest.skip("this system refuses SCHED_FIFO (CAP_SYS_NICE or 'ulimit -r' needed)")
+    proc = subprocess.run([sys.executable, "-c", _LOOP_THREAD_ONLY], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    fifo_before, changed, main_fifo, fifo_others_after = json.loads(proc.stdout)
+    assert fifo_before >= 3 and changed == fifo_before - 1  # Zenoh's threads and ours, all but the loop's
+    assert main_fifo is True and fifo_others_after == 0
