@@ -140,13 +140,19 @@ def test_the_bus_reconnects_after_the_peer_it_listens_to_restarts():
 
 
 @pytest.mark.slow
-def test_10x_load_on_bus_and_recorder_is_survived_and_every_loss_counted():
-    """``benchmarks/load_10x.py`` for 3 s (the 60 s figures are in docs/reliability.md)."""
+def test_10x_load_on_bus_and_recorder_is_survived_every_loss_counted_and_the_loop_keeps_its_deadline():
+    """``benchmarks/load_10x.py`` for 30 s (the 60 s figures are in docs/reliability.md):
+    10x the session's message rate through the bus and the recorder next to a 1 kHz sim
+    hand node, all scheduled as 'exograsp session' schedules them. The hand loop overruns
+    < 1 % of its cycles; where the system refuses SCHED_FIFO that bound is not asserted
+    (skipped, saying so) since a 1 kHz Python loop under the normal scheduler of a busy
+    2-core machine cannot keep it."""
     from pathlib import Path
 
     bench = Path(__file__).resolve().parents[1] / "benchmarks" / "load_10x.py"
-    proc = subprocess.run([sys.executable, str(bench), "--seconds", "3", "--json"], capture_output=True, text=True,
-                          timeout=300)
+    seconds = 30.0
+    proc = subprocess.run([sys.executable, str(bench), "--seconds", str(seconds), "--json"], capture_output=True,
+                          text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["exit_codes"] == {"hand": 0, "record": 0}  # no crash, clean shutdown
@@ -157,4 +163,9 @@ def test_10x_load_on_bus_and_recorder_is_survived_and_every_loss_counted():
     assert result["lost_on_bus"] == t["published"] - t["received"] >= 0
     assert t["written"] > 0.5 * t["published"]
     h = result["hand_node"]
-    assert h["cycles"] > 1000 and h["commands_received"] > 0
+    assert h["cycles"] > 1000 * seconds and h["commands_received"] > 100 * seconds
+    assert result["messages_per_s"] > 0.5 * result["nominal_messages_per_s"], result["messages_per_s"]
+    if result["scheduling"]["hand_warnings"]:
+        pytest.skip(f"no SCHED_FIFO for the hand node here ({result['scheduling']['hand_warnings'][0]}): "
+                    f"overruns {100 * h['overrun_fraction']:.2f} % not judged")
+    assert h["overrun_fraction"] < 0.01, (h, result["scheduling"])
