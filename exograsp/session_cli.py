@@ -108,8 +108,11 @@ def run_session(args) -> int:
             raise TeleopError("--view/--view-serve/--view-save need a real-time session (drop --lockstep); "
                               "replay a lockstep recording with 'exograsp replay' instead")
         if spec.bus.secure and not args.lockstep:
-            raise TeleopError(f"bus.secure = {spec.bus.secure!r}: a secured deployment runs each node with its "
-                              "own identity: start 'exograsp node teleop|hand|exo --secure DIR' and "
+            raise TeleopError(f"bus.secure = {spec.bus.secure!r}: a real-time session is refused in a secured "
+                              "deployment: it starts, acknowledges and restarts the nodes over "
+                              "exograsp/session/control, which there only the teleop identity (the router) may "
+                              "publish; start it by hand instead: 'exograsp node teleop --secure DIR --ack "
+                              "hand,exo,recorder', then 'exograsp node hand|exo --secure DIR --wait-ack' and "
                               "'exograsp record --secure DIR' (docs/deployment.md)")
         recording = _run_lockstep(args, spec) if args.lockstep else _run_realtime(args, spec)
     except TeleopError as exc:

@@ -41,7 +41,8 @@ def test_a_garbage_mesh_is_a_clear_session_error(tmp_path, capsys):
 
 def test_a_secured_real_time_session_says_how_to_run_it(tmp_path, capsys):
     assert main(["session", "--out", str(tmp_path / "s"), "--set", f"bus.secure=\"{tmp_path}\""]) == 1
-    assert "exograsp node teleop|hand|exo --secure DIR" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "only the teleop identity (the router) may publish" in err and "--ack hand,exo,recorder" in err, err
 
 
 @pytest.mark.parametrize("argv, expected", [
