@@ -36,7 +36,8 @@ def calibration_dir(tmp_path_factory):
 def test_killing_the_exo_node_holds_the_hand_and_zeroes_the_feedback(tmp_path, calibration_dir):
     from recordings.reader import Recording
 
-    config = load_spec(values={"operator.calibration_dir": str(calibration_dir), "session.duration_s": 7.0, "process.max_restarts": 0,
+    config = load_spec(values={"operator.calibration_dir": str(calibration_dir), "session.duration_s": 7.0,
+                               "process.max_restarts": 0,  # the kill is not undone: the hold is what is shown
                                "scenario.object.name": "glass"})
     out = io.StringIO()
     session = RealtimeSession(config, out_dir=tmp_path, session_id=new_session_id(), status_stream=out)
