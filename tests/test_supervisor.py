@@ -153,3 +153,28 @@ def test_a_killed_exo_process_is_restarted_and_the_session_and_its_recording_go_
     held = cmd.position[(cmd.stamp_s > t_kill + spec.teleop.exo_timeout_s + 0.3) & (cmd.stamp_s < t_up - 0.2)]
     assert held.shape[0] > 20
     np.testing.assert_allclose(held, np.broadcast_to(held[0], held.shape))
+
+
+@pytest.mark.slow
+def test_node_teleop_ack_names_what_it_waited_for(tmp_path):
+    """``node teleop --ack``: only hand, exo, recorder; no READY within the timeout is one error line."""
+    import subprocess
+
+    from exograsp.operator_calibration import save_calibration
+    from exograsp.paths import calibration_path
+    from exograsp.sim_scenario import virtual_calibration
+    from exograsp.spec_io import load_spec
+
+    spec = load_spec(values={"operator.calibration_dir": str(tmp_path)})
+    save_calibration(calibration_path(spec), *virtual_calibration(spec))
+    base = [sys.executable, "-m", "exograsp", "node", "teleop", "--listen", "tcp/127.0.0.1:0",
+            "--set", f'operator.calibration_dir="{tmp_path}"', "--set", "process.ready_timeout_s=1.0"]
+    bad = subprocess.run([*base, "--ack", "hand,teleop"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "expected names among hand,exo,recorder" in bad.stderr
+    t0 = time.monotonic()
+    late = subprocess.run([*base, "--ack", "hand,recorder"], capture_output=True, text=True, timeout=120)
+    assert late.returncode == 2, late.stderr[-2000:]
+    [line] = [ln for ln in late.stderr.splitlines() if "error:" in ln]
+    assert "--ack: no READY from hand, recorder" in line and "ready_timeout_s = 1 s" in line, line
+    assert '"ready"' not in late.stdout  # its loop never started
+    assert time.monotonic() - t0 < 60
