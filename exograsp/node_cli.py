@@ -22,6 +22,7 @@ import resource
 import signal
 import sys
 import threading
+import time
 from dataclasses import replace
 
 from exograsp.devices_cli import CAN_SHORTHANDS, add_can_arguments
@@ -186,8 +187,6 @@ def acknowledge(bus, me: str, names: tuple[str, ...], timeout_s: float, sim_exo:
     """Start nodes ``names`` as a session does: once each reported READY (and the recorder,
     when named, hears them and ``me``), acknowledge them and ``me``; then ask a sim exo's
     operator to start (until it answers, at most 5 s). ``TeleopError`` after ``timeout_s``."""
-    import time
-
     from teleop.bus.handshake import ReadyBoard
     from teleop.errors import TeleopError
 
