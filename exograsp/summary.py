@@ -31,6 +31,9 @@ def print_summary(summary: dict, as_json: bool) -> None:
     died = summary.get("died")
     if died:
         print(f"  nodes that died: {died}")
+    for name, r in (summary.get("restarts") or {}).items():
+        print(f"  {name}: died {len(r['deaths'])} x, restarted {r['restarts']} x, "
+              f"{'still down at the end' if r['down'] else 'up at the end'}")
     stale = [e for e in summary.get("watchdog_events", []) if e.get("expired")]
     if stale:
         print(f"  watchdog: {len(stale)} stale-stream events (see the recording's events)")
@@ -43,7 +46,7 @@ def print_summary(summary: dict, as_json: bool) -> None:
 
 def realtime_summary(result) -> dict:
     """The numbers of a real-time session: loop statistics per node, latency, energies."""
-    out: dict = {"mode": "realtime", "died": result.died}
+    out: dict = {"mode": "realtime", "died": result.died, "restarts": result.restarts}
     for name, s in result.summaries.items():
         rate = s.get("rate") or {}
         if rate:

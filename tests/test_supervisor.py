@@ -178,3 +178,14 @@ def test_node_teleop_ack_names_what_it_waited_for(tmp_path):
     assert "--ack: no READY from hand, recorder" in line and "ready_timeout_s = 1 s" in line, line
     assert '"ready"' not in late.stdout  # its loop never started
     assert time.monotonic() - t0 < 60
+
+
+def test_the_session_summary_says_what_was_restarted(capsys):
+    from exograsp.summary import print_summary
+
+    print_summary({"mode": "realtime", "died": {"exo": -9},
+                   "restarts": {"exo": {"deaths": [-9], "restarts": 1, "down": False},
+                                "hand": {"deaths": [1, 1, 1, 1], "restarts": 3, "down": True}}}, False)
+    out = capsys.readouterr().out
+    assert "exo: died 1 x, restarted 1 x, up at the end" in out
+    assert "hand: died 4 x, restarted 3 x, still down at the end" in out
