@@ -15,8 +15,8 @@ The processes run as ``exograsp session`` runs them: the hand node under ``SCHED
 ``exograsp.node_cli.loop_thread_only_real_time``) and the recorder at ``--recorder-nice``
 (where the system refuses, a warning and the normal policy). The load generator is not part
 of the system under test: it publishes payloads encoded beforehand (``CachedTraffic``: a
-cycle of ``CACHE_TICKS`` distinct messages per topic, so it costs the bus's put only) at
-niceness ``--generator-nice``, so that on two cores its own CPU does not stand in for the
+cycle of ``CACHE_TICKS`` distinct messages per topic, so it costs the bus's put only; its
+niceness: ``--generator-nice``), so that on two cores its own CPU does not stand in for the
 bus's cost.
 """
 
@@ -99,7 +99,7 @@ def _stop(proc: subprocess.Popen) -> tuple[int, str, str]:
 
 
 def run_load(seconds: float, scale: float, out_dir: Path, hand_fifo: int = ProcessSpec.low_level_fifo_priority,
-             recorder_nice: int = ProcessSpec.recorder_nice, generator_nice: int = 10, cached: bool = True) -> dict:
+             recorder_nice: int = ProcessSpec.recorder_nice, generator_nice: int = 0, cached: bool = True) -> dict:
     endpoint = _free_endpoint()
     recorder = _start(["record", "--out", str(out_dir), "--session-id", "load", "--listen", endpoint,
                        "--flush-period", "0.25"], "recording to", preexec=scheduling(recorder_nice, None))
@@ -157,7 +157,7 @@ def main() -> None:
                         help="SCHED_FIFO priority of the hand node (default: the spec's, 50; 0: normal policy)")
     parser.add_argument("--recorder-nice", type=int, default=ProcessSpec.recorder_nice,
                         help="niceness increment of the recorder (default: the spec's, -10)")
-    parser.add_argument("--generator-nice", type=int, default=10, help="niceness of this load generator (default 10)")
+    parser.add_argument("--generator-nice", type=int, default=0, help="niceness increment of this load generator (default 0)")
     parser.add_argument("--encode-live", action="store_true",
                         help="encode every message when it is sent (the generator then costs ~0.6 CPU at 10x)")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
