@@ -142,11 +142,18 @@ def low_level_gil_switch(interval_s: float = 2e-4) -> None:
     sys.setswitchinterval(interval_s)
 
 
+#: The ``SCHED_FIFO`` priority of a real-time node's other threads (the lowest real-time one).
+HELPER_FIFO_PRIORITY = 1
+
+
 def loop_thread_only_real_time() -> int:
-    """Give every thread of this process but the calling one (the node's loop) the normal
-    policy back; returns how many were changed. A node started under ``SCHED_FIFO`` has its
-    transport threads (Zenoh's, created at ``zenoh.open``) inherit it: at the loop's own
-    priority they would run a message flood to the end before the loop gets its CPU back."""
+    """Put every other thread of this real-time process (Zenoh's, created at ``zenoh.open``,
+    which inherit the loop's policy and priority) at ``SCHED_FIFO`` priority
+    ``HELPER_FIFO_PRIORITY``; returns how many were changed. At the loop's own priority a
+    thread taking in a message flood runs to the end before the loop gets its CPU back; under
+    the normal policy a normal process can preempt it while it holds a lock the loop's next
+    ``put`` needs (1.2-1.4 % overruns at 10x load, periods of 10-80 ms, against 0.2-0.5 % and
+    3 ms at priority 1: docs/reliability.md). Below every loop, above every normal process."""
     if not _real_time_scheduled():
         return 0
     me, changed = threading.get_native_id(), 0
@@ -155,7 +162,7 @@ def loop_thread_only_real_time() -> int:
             continue
         try:
             if os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR):
-                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(HELPER_FIFO_PRIORITY))
                 changed += 1
         except OSError:  # the thread ended meanwhile
             continue
@@ -238,7 +245,7 @@ def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False, ac
                 while wait_ack and not (announcer.acked.wait(0.1) or stop.is_set()):
                     pass
                 print(json.dumps({"node": name, "event": "ready"}), flush=True)
-                log.info("node %s: %d helper threads back to the normal policy", name, loop_thread_only_real_time())
+                log.info("node %s: %d helper threads below the loop", name, loop_thread_only_real_time())
                 stats = run_realtime([node], stop, duration_s=duration_s, clock=clock, on_cycle=built.on_cycle)
             finally:
                 announcer.close()

@@ -187,22 +187,28 @@ from exograsp.node_cli import loop_thread_only_real_time
 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
 conf = zenoh.Config()
 conf.insert_json5("scouting/multicast/enabled", "false")
-session = zenoh.open(conf)  # its runtime threads inherit SCHED_FIFO
+session = zenoh.open(conf)  # its runtime threads inherit SCHED_FIFO 10
 started = threading.Event()
 t = threading.Thread(target=lambda: (started.set(), threading.Event().wait(2.0)), daemon=True)
 t.start(); started.wait()
-policies = lambda: {int(tid): os.sched_getscheduler(int(tid)) for tid in os.listdir("/proc/self/task")}
-before = policies()
+def priorities():
+    return {int(tid): (os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority)
+            for tid in os.listdir("/proc/self/task")}
+before = priorities()
 changed = loop_thread_only_real_time()
-after = policies()
+after = priorities()
 me = threading.get_native_id()
-print(json.dumps([sum(p == os.SCHED_FIFO for p in before.values()), changed, after[me] == os.SCHED_FIFO,
-                  sum(p == os.SCHED_FIFO for tid, p in after.items() if tid != me)]))
+print(json.dumps([sum(p == (os.SCHED_FIFO, 10) for p in before.values()), changed, after[me] == (os.SCHED_FIFO, 10),
+                  sorted({p for tid, p in after.items() if tid != me})]))
 session.close()
 """
 
 
-def test_a_real_time_node_keeps_fifo_for_its_loop_thread_only():
+def test_a_real_time_node_keeps_its_priority_for_its_loop_thread_only():
+    """Zenoh's threads (and any other) inherit the loop's SCHED_FIFO priority; they go to
+    priority 1: below the loop, above normal processes."""
+    from exograsp.node_cli import HELPER_FIFO_PRIORITY
+
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
@@ -210,6 +216,7 @@ def test_a_real_time_node_keeps_fifo_for_its_loop_thread_only():
         pytest.skip("this system refuses SCHED_FIFO (CAP_SYS_NICE or 'ulimit -r' needed)")
     proc = subprocess.run([sys.executable, "-c", _LOOP_THREAD_ONLY], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
-    fifo_before, changed, main_fifo, fifo_others_after = json.loads(proc.stdout)
-    assert fifo_before >= 3 and changed == fifo_before - 1  # Zenoh's threads and ours, all but the loop's
-    assert main_fifo is True and fifo_others_after == 0
+    at_10_before, changed, main_kept, others_after = json.loads(proc.stdout)
+    assert at_10_before >= 3 and changed == at_10_before - 1  # Zenoh's threads and ours, all but the loop's
+    assert main_kept is True and [os.SCHED_FIFO, HELPER_FIFO_PRIORITY] in others_after
+    assert set(map(tuple, others_after)) <= {(os.SCHED_FIFO, HELPER_FIFO_PRIORITY), (os.SCHED_OTHER, 0)}  # none at 10
