@@ -192,22 +192,22 @@ started = threading.Event()
 t = threading.Thread(target=lambda: (started.set(), threading.Event().wait(2.0)), daemon=True)
 t.start(); started.wait()
 def priorities():
-    return {int(tid): (os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority)
-            for tid in os.listdir("/proc/self/task")}
+    return {int(tid): (os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority,
+                       os.getpriority(os.PRIO_PROCESS, int(tid))) for tid in os.listdir("/proc/self/task")}
 before = priorities()
 changed = loop_thread_only_real_time()
 after = priorities()
 me = threading.get_native_id()
-print(json.dumps([sum(p == (os.SCHED_FIFO, 10) for p in before.values()), changed, after[me] == (os.SCHED_FIFO, 10),
+print(json.dumps([sum(p[:2] == (os.SCHED_FIFO, 10) for p in before.values()), changed, after[me][:2] == (os.SCHED_FIFO, 10),
                   sorted({p for tid, p in after.items() if tid != me})]))
 session.close()
 """
 
 
 def test_a_real_time_node_keeps_its_priority_for_its_loop_thread_only():
-    """Zenoh's threads (and any other) inherit the loop's SCHED_FIFO priority; they go to
-    priority 1: below the loop, above normal processes."""
-    from exograsp.node_cli import HELPER_FIFO_PRIORITY
+    """Zenoh's threads (and any other) inherit the loop's SCHED_FIFO priority; they go back
+    to the normal policy at niceness HELPER_NICE."""
+    from exograsp.node_cli import HELPER_NICE
 
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
@@ -218,5 +218,5 @@ def test_a_real_time_node_keeps_its_priority_for_its_loop_thread_only():
     assert proc.returncode == 0, proc.stderr
     at_10_before, changed, main_kept, others_after = json.loads(proc.stdout)
     assert at_10_before >= 3 and changed == at_10_before - 1  # Zenoh's threads and ours, all but the loop's
-    assert main_kept is True and [os.SCHED_FIFO, HELPER_FIFO_PRIORITY] in others_after
-    assert set(map(tuple, others_after)) <= {(os.SCHED_FIFO, HELPER_FIFO_PRIORITY), (os.SCHED_OTHER, 0)}  # none at 10
+    assert main_kept is True and [os.SCHED_OTHER, 0, HELPER_NICE] in others_after
+    assert all(p[0] == os.SCHED_OTHER for p in others_after), others_after  # none real-time any more
