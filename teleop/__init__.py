@@ -8,7 +8,8 @@ import importlib as _importlib
 #: Public names by module, imported on first use so that ``import teleop.passivity`` (a
 #: pure law) does not pull in Zenoh or rosbags.
 _PUBLIC: dict[str, str] = {
-    "teleop.bus.transport": "BusConfig LocalBus ZenohBus add_bus_arguments bus_config_from_args",
+    "teleop.bus.transport": "BusConfig ZenohBus add_bus_arguments bus_config_from_args",
+    "teleop.bus.local": "LocalBus",
     "teleop.bus.topics": "TOPICS TopicSpec",
     "teleop.rate": "RateLimiter", "teleop.watchdog": "Watchdog", "teleop.runner": "run_lockstep run_realtime",
     "teleop.nodes": "HandNode HandNodeConfig ExoNode ExoNodeConfig",

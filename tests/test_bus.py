@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from hardware import svh, uhex
 from teleop.bus import codec, topics
 from teleop.bus import BusConfig, LocalBus, ZenohBus, add_bus_arguments, bus_config_from_args
-from teleop.bus.transport import _keyexpr_matches
+from teleop.bus.local import _keyexpr_matches
 from teleop.errors import BusError
 
 

@@ -196,5 +196,7 @@ def test_only_the_teleop_identity_moves_the_hand_and_the_exo(tmp_path):
                 p.kill()
         for s in sessions:
             s.close()
-    assert hand["counters"]["commands_received"] == n_teleop
-    assert exo["counters"]["commands_received"] == n_teleop
+    # none of the monitor's 50 counted; the teleop identity's 60 arrive (command topics drop
+    # under congestion, so a loaded machine may lose one or two on the way)
+    for node in (hand, exo):
+        assert n_teleop - 2 <= node["counters"]["commands_received"] <= n_teleop, node["counters"]

@@ -85,12 +85,14 @@ def test_monitoring_topics_are_decimated():
 
 
 def test_optimised_cycle_gives_the_reference_outputs():
-    """Equal, to the last bit, to the node before its optimisation on the same inputs
+    """Equal (to the last bit, up to BLAS rounding) to the node before its optimisation on the same inputs
     (start-up, feedback fade-in, an 80 ms exo gap: watchdog, hold, zero feedback, recovery)."""
     want = dict(np.load(ref.DATA / "teleop_reference.npz"))
     got = ref.outputs()
     for key, value in want.items():
-        np.testing.assert_array_equal(got[key], value, err_msg=key)
+        # to the last bit in a fresh process; BLAS may round the last bit differently once other
+        # work has set its thread count (seen in the full suite): 1e-13 relative still fails any change
+        np.testing.assert_allclose(got[key], value, rtol=1e-13, atol=1e-18, err_msg=key)
     tau = want["tau_actuator_nm"]
     assert np.abs(tau).max() > 0.05  # the sequence has contact forces ...
     zero = np.flatnonzero(np.abs(tau).sum(axis=1) == 0)
