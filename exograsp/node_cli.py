@@ -142,18 +142,18 @@ def low_level_gil_switch(interval_s: float = 2e-4) -> None:
     sys.setswitchinterval(interval_s)
 
 
-#: The niceness of a real-time node's other threads (normal policy, a high weight).
-HELPER_NICE = -10
+#: The ``SCHED_FIFO`` priority of a real-time node's other threads (the lowest real-time one).
+HELPER_FIFO_PRIORITY = 1
 
 
 def loop_thread_only_real_time() -> int:
     """Put every other thread of this real-time process (Zenoh's, created at ``zenoh.open``,
-    which inherit the loop's policy and priority) under the normal policy at niceness
-    ``HELPER_NICE``; returns how many were changed. At the loop's own priority a thread
-    taking in a message flood runs to the end before the loop gets its CPU back; at any
-    real-time priority a flood makes it use the kernel's real-time budget (95 % of each CPU)
-    and the throttling then stalls the loop too. Niced, it still wins the CPU against normal
-    processes quickly (while it holds a lock the loop's next ``put`` needs)."""
+    which inherit the loop's policy and priority) at ``SCHED_FIFO`` priority
+    ``HELPER_FIFO_PRIORITY``: below every loop, above every normal process; returns how many
+    were changed. At the loop's own priority a thread taking in a message flood runs to the
+    end before the loop gets its CPU back (periods of 54 ms); under the normal policy a
+    normal process preempts it while it holds a lock the loop's next ``put`` needs (periods
+    of 10-200 ms in a pinned session on a loaded machine). See docs/reliability.md, Load."""
     if not _real_time_scheduled():
         return 0
     me, changed = threading.get_native_id(), 0
@@ -162,8 +162,7 @@ def loop_thread_only_real_time() -> int:
             continue
         try:
             if os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR):
-                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-                os.setpriority(os.PRIO_PROCESS, tid, HELPER_NICE)
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(HELPER_FIFO_PRIORITY))
                 changed += 1
         except OSError:  # the thread ended meanwhile
             continue

@@ -141,8 +141,8 @@ def test_a_20_khz_command_flood_is_shed_and_costs_the_hand_loop_no_deadline():
     """The flood's cost is measured against the same node without it: CPU time (without
     shedding a 20 kHz flood costs the node ~0.7 s of CPU per second; the mailbox and the
     budget leave ~0.1 s), and overruns. The node runs as a session runs it, under SCHED_FIFO:
-    only its loop thread keeps that policy (Zenoh's threads, which take the flood in, run at
-    the normal one; when they inherited FIFO they took the flood at the loop's own priority).
+    only its loop thread keeps its priority (Zenoh's threads, which take the flood in, run at
+    FIFO 1, below it; when they inherited its priority they took the flood before the loop).
     Then the flood costs the loop ~1 point of overruns or less on a quiet machine, bounded
     here at 5 (the shared 2-core machine at a load average of ~40, with other engineers'
     real-time loops on it, gave -1.0 to +5.1 points; docs/reliability.md has the figures).
@@ -207,9 +207,9 @@ session.close()
 
 
 def test_a_real_time_node_keeps_its_priority_for_its_loop_thread_only():
-    """Zenoh's threads (and any other) inherit the loop's SCHED_FIFO priority; they go back
-    to the normal policy at niceness HELPER_NICE."""
-    from exograsp.node_cli import HELPER_NICE
+    """Zenoh's threads (and any other) inherit the loop's SCHED_FIFO priority; they go to
+    priority HELPER_FIFO_PRIORITY (1): below the loop, above normal processes."""
+    from exograsp.node_cli import HELPER_FIFO_PRIORITY
 
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
@@ -220,5 +220,5 @@ def test_a_real_time_node_keeps_its_priority_for_its_loop_thread_only():
     assert proc.returncode == 0, proc.stderr
     at_10_before, changed, main_kept, others_after = json.loads(proc.stdout)
     assert at_10_before >= 3 and changed == at_10_before - 1  # Zenoh's threads and ours, all but the loop's
-    assert main_kept is True and [os.SCHED_OTHER, 0, HELPER_NICE] in others_after
-    assert all(p[0] == os.SCHED_OTHER for p in others_after), others_after  # none real-time any more
+    assert main_kept is True and [os.SCHED_FIFO, HELPER_FIFO_PRIORITY, 0] in others_after
+    assert all(p[:2] != [os.SCHED_FIFO, 10] for p in others_after), others_after  # none at the loop's
