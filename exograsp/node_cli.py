@@ -22,6 +22,7 @@ import resource
 import signal
 import sys
 import threading
+import time
 from dataclasses import replace
 
 from exograsp.devices_cli import CAN_SHORTHANDS, add_can_arguments
@@ -86,6 +87,11 @@ def register(subparsers) -> None:
             add_can_arguments(g)
         if name == "teleop":
             g.add_argument("--feedback-gain", type=float, default=None, help="teleop.feedback_gain")
+            sp.add_argument("--ack", type=node_list, default=(), metavar="NODES",
+                            help="start a deployment by hand (what 'exograsp session' does): wait for the READY "
+                                 "of NODES (comma-separated, of hand,exo,recorder), and with 'recorder' until it "
+                                 "hears them, acknowledge them, start a sim exo's operator, then run; the one way "
+                                 "to start nodes run with --wait-ack in a secured deployment (docs/deployment.md)")
         sp.set_defaults(func=run_node)
 
 
@@ -98,6 +104,15 @@ def positive_seconds(text: str) -> float:
     if not (value > 0 and value != float("inf")):
         raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text}")
     return value
+
+
+def node_list(text: str) -> tuple[str, ...]:
+    """argparse type: comma-separated names of hand, exo, recorder."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    wrong = [n for n in names if n not in ("hand", "exo", "recorder")]
+    if wrong or not names:
+        raise argparse.ArgumentTypeError(f"expected names among hand,exo,recorder, got {text!r}")
+    return names
 
 
 def _driver_names(kind: str) -> list[str]:
@@ -127,6 +142,34 @@ def low_level_gil_switch(interval_s: float = 2e-4) -> None:
     sys.setswitchinterval(interval_s)
 
 
+#: The niceness of a real-time node's other threads (normal policy, a high weight).
+HELPER_NICE = -10
+
+
+def loop_thread_only_real_time() -> int:
+    """Put every other thread of this real-time process (Zenoh's, created at ``zenoh.open``,
+    which inherit the loop's policy and priority) under the normal policy at niceness
+    ``HELPER_NICE``; returns how many were changed. At the loop's own priority a thread
+    taking in a message flood runs to the end before the loop gets its CPU back; at any
+    real-time priority a flood makes it use the kernel's real-time budget (95 % of each CPU)
+    and the throttling then stalls the loop too. Niced, it still wins the CPU against normal
+    processes quickly (while it holds a lock the loop's next ``put`` needs)."""
+    if not _real_time_scheduled():
+        return 0
+    me, changed = threading.get_native_id(), 0
+    for tid in map(int, os.listdir("/proc/self/task")):
+        if tid == me:
+            continue
+        try:
+            if os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR):
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                os.setpriority(os.PRIO_PROCESS, tid, HELPER_NICE)
+                changed += 1
+        except OSError:  # the thread ended meanwhile
+            continue
+    return changed
+
+
 def _real_time_scheduled() -> bool:
     """This process runs under ``SCHED_FIFO`` or ``SCHED_RR`` (as 'exograsp session' starts nodes)."""
     policy = getattr(os, "sched_getscheduler", None)
@@ -142,13 +185,40 @@ def run_node(args) -> int:
     name = args.node_kind
     try:
         spec = load_spec(args.spec, [*node_sets(args), *bus_sets(args), *args.sets])
-        return _serve(name, spec, args.duration, args.wait_ack)
+        return _serve(name, spec, args.duration, args.wait_ack, getattr(args, "ack", ()))
     except (TeleopError, HardwareError, ValueError, ImportError) as exc:
         print(f"exograsp node {name}: error: {exc}", file=sys.stderr)
         return 2
 
 
-def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False) -> int:
+def acknowledge(bus, me: str, names: tuple[str, ...], timeout_s: float, sim_exo: bool) -> None:
+    """Start nodes ``names`` as a session does: once each reported READY (and the recorder,
+    when named, hears them and ``me``), acknowledge them and ``me``; then ask a sim exo's
+    operator to start (until it answers, at most 5 s). ``TeleopError`` after ``timeout_s``."""
+    from teleop.bus.handshake import ReadyBoard
+    from teleop.errors import TeleopError
+
+    board = ReadyBoard(bus)
+    want = set(names) - {"recorder"}
+
+    def ready(r: dict) -> bool:
+        return set(names) <= set(r) and ("recorder" not in names or
+                                         want | {me} <= set(r["recorder"].get("heard", ())))
+    try:
+        if not board.wait_for(ready, timeout_s):
+            raise TeleopError(f"--ack: no READY from {', '.join(sorted(set(names) - set(board.ready)))} (or the "
+                              f"recorder did not hear them) within process.ready_timeout_s = {timeout_s:g} s")
+        board.ack([*names, me])
+        log.info("node %s: acknowledged %s", me, ", ".join(names))
+        t_end = time.monotonic() + 5.0
+        while sim_exo and "exo" in names and "operator" not in board.ready and time.monotonic() < t_end:
+            board.command(start_operator=True)
+            board.wait_for(lambda r: "operator" in r, 0.2)
+    finally:
+        board.close()
+
+
+def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False, ack: tuple[str, ...] = ()) -> int:
     from exograsp.build import build_nodes
     from hardware.clock import WallClock
     from teleop.bus import ZenohBus
@@ -171,9 +241,12 @@ def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False) ->
             announcer = Announcer(bus, name, lambda: {"configs": configs})
             log.info("node %s: %s", name, configs["node"])
             try:  # the session acknowledges once its recorder hears us: then the loop starts
+                if ack:
+                    acknowledge(bus, name, ack, spec.process.ready_timeout_s, spec.exo.driver == "sim")
                 while wait_ack and not (announcer.acked.wait(0.1) or stop.is_set()):
                     pass
                 print(json.dumps({"node": name, "event": "ready"}), flush=True)
+                log.info("node %s: %d helper threads below the loop", name, loop_thread_only_real_time())
                 stats = run_realtime([node], stop, duration_s=duration_s, clock=clock, on_cycle=built.on_cycle)
             finally:
                 announcer.close()
