@@ -79,6 +79,9 @@ def register(subparsers) -> None:
             g.add_argument("--port", default=None, metavar="DEV",
                            help="hand.options.port (svh-serial driver): /dev/ttyUSB0, /dev/svh, a pty")
         if name == "exo":
+            g.add_argument("--with-teleop", action="store_true",
+                           help="also run the teleop node in this process, stepped right after the exo in the "
+                                "same loop (how 'exograsp session' runs it by default: process.teleop_in = \"exo\")")
             g.add_argument("--program", default=None, metavar="NAME", help="scenario.program (sim driver)")
             g.add_argument("--seed", type=int, default=None, help="session.seed: offset of the program's seed")
             g.add_argument("--no-passivity", action="store_true",
@@ -142,13 +145,16 @@ def run_node(args) -> int:
     name = args.node_kind
     try:
         spec = load_spec(args.spec, [*node_sets(args), *bus_sets(args), *args.sets])
-        return _serve(name, spec, args.duration, args.wait_ack)
+        names = (name, "teleop") if getattr(args, "with_teleop", False) else (name,)
+        return _serve(names, spec, args.duration, args.wait_ack)
     except (TeleopError, HardwareError, ValueError, ImportError) as exc:
         print(f"exograsp node {name}: error: {exc}", file=sys.stderr)
         return 2
 
 
-def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False) -> int:
+def _serve(names: tuple[str, ...], spec, duration_s: float | None, wait_ack: bool = False) -> int:
+    """Build the nodes ``names`` (one, or the exo and the teleop node) and step them in one
+    real-time loop, in that order, until stopped; one summary line per node."""
     from exograsp.build import build_nodes
     from hardware.clock import WallClock
     from teleop.bus import ZenohBus
@@ -157,37 +163,55 @@ def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False) ->
 
     low_level_gil_switch()  # every node runs a 1 kHz loop next to its bus callbacks
     clock, stop = WallClock(spin_s=0.0 if _real_time_scheduled() else 2e-4), threading.Event()
+    label = "+".join(names)
 
     def on_signal(signum, frame) -> None:
-        log.info("node %s: %s received, stopping", name, signal.Signals(signum).name)
+        log.info("node %s: %s received, stopping", label, signal.Signals(signum).name)
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with ZenohBus(replace(spec.bus, identity=name)) as bus:  # identity: the --secure file
-            built = build_nodes(spec, bus, clock, only=(name,))
-            node = built.nodes[name]
-            configs = built.configs()[name]
-            announcer = Announcer(bus, name, lambda: {"configs": configs})
-            log.info("node %s: %s", name, configs["node"])
+        with ZenohBus(replace(spec.bus, identity=names[0])) as bus:  # identity: the --secure file
+            built = build_nodes(spec, bus, clock, only=names)
+            nodes = [built.nodes[n] for n in names]
+            configs = built.configs()
+            announcers = [Announcer(bus, n, lambda n=n: {"configs": configs[n]}) for n in names]
+            for n in names:
+                log.info("node %s: %s", n, configs[n]["node"])
             try:  # the session acknowledges once its recorder hears us: then the loop starts
-                while wait_ack and not (announcer.acked.wait(0.1) or stop.is_set()):
+                while wait_ack and not (all(a.acked.wait(0.1) for a in announcers) or stop.is_set()):
                     pass
-                print(json.dumps({"node": name, "event": "ready"}), flush=True)
-                stats = run_realtime([node], stop, duration_s=duration_s, clock=clock, on_cycle=built.on_cycle)
+                print(json.dumps({"node": label, "event": "ready"}), flush=True)
+                stats = run_realtime(nodes, stop, duration_s=duration_s, clock=clock, on_cycle=built.on_cycle)
             finally:
-                announcer.close()
+                for a in announcers:
+                    a.close()
                 built.close()
             usage = resource.getrusage(resource.RUSAGE_SELF)
-            summary = {"node": name, "event": "stopped", "counters": node.counters(), "rate": stats.as_dict(),
-                       "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
-                       "callback_errors": bus.callback_errors.total, **_extra_summary(name, built)}
+            summaries = [{"node": n, "event": "stopped", "counters": built.nodes[n].counters(),
+                          "rate": _node_rate(built.nodes[n], stats), "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
+                          "callback_errors": bus.callback_errors.total, **_extra_summary(n, built)} for n in names]
+            if len(names) > 1:
+                for s in summaries:
+                    s["process"] = label  # cpu_s is the whole process's
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-    log.info("node %s stopped: %s", name, summary)
-    print(json.dumps(summary), flush=True)
+    for summary in summaries:
+        log.info("node %s stopped: %s", summary["node"], summary)
+        print(json.dumps(summary), flush=True)
     return 0
+
+
+def _node_rate(node, stats) -> dict:
+    """The loop's statistics as ``node`` saw them: the loop's own for a node stepped every
+    cycle; for a slower node (stepped every n-th cycle) its own cycles and overruns."""
+    loop = stats.as_dict()
+    if abs(node.period_s * stats.rate_hz - 1.0) < 1e-9:
+        return loop
+    counters = node.counters()
+    return {**loop, "rate_hz": 1.0 / node.period_s, "cycles": counters.get("cycles", 0),
+            "overruns": counters.get("overruns", 0), "loop_rate_hz": stats.rate_hz}
 
 
 def _extra_summary(name: str, built) -> dict:

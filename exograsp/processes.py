@@ -48,12 +48,14 @@ def scheduling(increment: int, cpu: int | None, fifo_priority: int = 0):
 
 class Child:
     """One node process; stdout and stderr go to ``log_dir/<name>.log``, the final summary
-    JSON line (``"event": "stopped"``) is kept in ``summary``."""
+    JSON line (``"event": "stopped"``) is kept in ``summary``, and in ``summaries`` under its
+    ``"node"`` (a process running two nodes prints one line each)."""
 
     def __init__(self, name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu: int | None = None,
                  fifo_priority: int = 0) -> None:
         self.name, self.argv = name, argv
         self.summary: dict | None = None
+        self.summaries: dict[str, dict] = {}
         self.ready = threading.Event()  # set when the child prints {"event": "ready"} (the live view does)
         self.log_path = log_dir / f"{name}.log"
         self._log = open(self.log_path, "w")
@@ -76,6 +78,7 @@ class Child:
                 self.ready.set()
             if msg.get("event") == "stopped" or "counters" in msg:
                 self.summary = msg
+                self.summaries[str(msg.get("node", self.name))] = msg
 
     def alive(self) -> bool:
         return self.proc.poll() is None

@@ -116,6 +116,15 @@ class RealtimeResult:
     calibrated_now: bool
 
 
+def _summaries(children: dict[str, Child]) -> dict[str, dict]:
+    """Each node's final summary by node name (a process may run two nodes), ``{}`` for a
+    child that printed none."""
+    out: dict[str, dict] = {}
+    for name, child in children.items():
+        out.update(child.summaries or {name: child.summary or {}})
+    return out
+
+
 class RealtimeSession:
     """Starts the processes of ``spec`` and watches them (see the module docstring).
     ``calibrate(spec)`` → ``(Calibration, MappingConfig)`` when the operator has no stored
@@ -145,11 +154,16 @@ class RealtimeSession:
         fifo = {"exo": p.low_level_fifo_priority, "hand": p.low_level_fifo_priority,
                 "teleop": p.teleop_fifo_priority}.get(name, 0)
         argv = argv or [*self._exograsp, "node", "exo" if name == "calibration" else name, "--spec", str(spec_path),
-                        "--wait-ack", *self._child_sets]
+                        "--wait-ack", *self._child_sets, *(["--with-teleop"] if self.host("teleop") == name else [])]
         child = Child(name, argv, self.paths.logs, nice=p.low_level_nice if name in low else 0, cpu=cpu,
                       fifo_priority=fifo)
         self.children[name] = child
         return child
+
+    def host(self, name: str) -> str:
+        """The child process that runs node ``name``: the teleop node runs in the exo's
+        process and loop when ``process.teleop_in`` is "exo"; every other node in its own."""
+        return "exo" if name == "teleop" and self.spec.process.teleop_in == "exo" else name
 
     def _wait(self, board: ReadyBoard, what: str, predicate, children) -> None:
         """Block until ``predicate(board.ready)``; a dead child or the timeout is an error."""
@@ -166,7 +180,7 @@ class RealtimeSession:
     def _start(self, board: ReadyBoard, names: list[str], spec_path: Path) -> None:
         """Start the nodes ``names``; acknowledge them (they then start their loops) once they
         are ready and the recorder, if any, hears them: nothing they publish is lost."""
-        started = [self._spawn(n, spec_path) for n in names]
+        started = [self._spawn(n, spec_path) if self.host(n) == n else self.children[self.host(n)] for n in names]
         self._wait(board, f"{', '.join(names)} ready", lambda r: all(n in r for n in names), started)
         if "recorder" in self.children:
             self._wait(board, f"the recorder hearing {', '.join(names)}",
@@ -265,7 +279,7 @@ class RealtimeSession:
                 print(file=self.status_stream)
             result = RealtimeResult(
                 recording=self.paths.recording if spec.recorder.enabled else None, spec_path=spec_path,
-                summaries={n: ch.summary or {} for n, ch in self.children.items()}, ready=dict(ready.ready),
+                summaries=_summaries(self.children), ready=dict(ready.ready),
                 statuses=list(board.statuses), events=list(board.events), died=died,
                 calibrated_now=calibrated_now)
         return result

@@ -237,13 +237,20 @@ class TeleopSpec(TeleopNodeConfig):
     passivity: PassivitySpec = field(default_factory=PassivitySpec)
 
 
+#: Where the teleop node may run (``ProcessSpec.teleop_in``).
+TELEOP_HOSTS = ("exo", "own")
+
+
 @dataclass(frozen=True)
 class ProcessSpec:
     """``[process]``: how a real-time session runs its processes. ``low_level_nice`` of the
     1 kHz exo and hand processes (-10; needs the right to raise priority, else a warning);
     ``low_level_cpus`` they are pinned to, one each ((0, 1); () = none);
     ``low_level_fifo_priority`` their SCHED_FIFO priority (50; 0 = normal);
-    ``teleop_fifo_priority`` (40); ``recorder_nice`` (-10: the recorder keeps up with the
+    ``teleop_in``: where the teleop node runs: "exo" (default: in the exo node's process,
+    stepped right after the exo in its 1 kHz loop, so the operator's joints reach the law
+    and its torques the exo without a bus hop; its topics are still published) or "own" (a
+    process of its own, SCHED_FIFO ``teleop_fifo_priority``, 40); ``recorder_nice`` (-10: the recorder keeps up with the
     1 kHz topics when other work loads the machine; not real time, whose budget the loops need);
     ``ready_timeout_s``: how long a child or the recorder may take to report ready (60 s)."""
 
@@ -251,8 +258,13 @@ class ProcessSpec:
     low_level_cpus: tuple[int, ...] = (0, 1)
     low_level_fifo_priority: int = 50
     teleop_fifo_priority: int = 40
+    teleop_in: str = "exo"
     recorder_nice: int = -10
     ready_timeout_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        if self.teleop_in not in TELEOP_HOSTS:
+            raise SpecError(f"process.teleop_in: expected one of {', '.join(TELEOP_HOSTS)}, got {self.teleop_in!r}")
 
 
 @dataclass(frozen=True)
