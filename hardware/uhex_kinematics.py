@@ -187,11 +187,23 @@ class FingerLinkage:
             return last[2]
         x = None
         if last is not None and abs(last[0] - q1) < 0.02 and abs(last[1] - q2) < 0.02:
-            x = self._newton(last[2][0], last[2][1], q1, q2)
+            x = self._newton(*self._predict(last, q1, q2), q1, q2)
         if x is None:
             x = self._solve_from_grid(q1, q2)
         self._last = (q1, q2, x)
         return x
+
+    @staticmethod
+    def _predict(last, q1: float, q2: float) -> tuple[float, float]:
+        """First-order start for Newton at (q1, q2) from the last solution: x + dx/dq dq with
+        dx/dq = -F_x^-1 F_q (the derivatives of the last solve); its error is O(dq^2), so one
+        Newton step usually meets the tolerance."""
+        (phi, psi, fx, fq), dq1, dq2 = last[2], q1 - last[0], q2 - last[1]
+        det = fx[0][0] * fx[1][1] - fx[0][1] * fx[1][0]
+        if det == 0.0:
+            return phi, psi
+        b0, b1 = fq[0][0] * dq1 + fq[0][1] * dq2, fq[1][0] * dq1 + fq[1][1] * dq2  # F_q dq
+        return phi - (fx[1][1] * b0 - fx[0][1] * b1) / det, psi - (-fx[1][0] * b0 + fx[0][0] * b1) / det
 
     def _solve_from_grid(self, q1: float, q2: float) -> tuple[float, float, tuple, tuple]:
         n = self.GRID
@@ -276,6 +288,7 @@ class UHexKinematics:
         self.fingers = [FingerLinkage(self.config.fingers[f]) for f in uhex.FINGERS]
         self.joint_slices: dict[str, slice] = dict(uhex.FINGER_SLICES)
         self.actuator_limit_nm = np.array(self.config.actuator_limit_nm, dtype=float)
+        self._memo: tuple | None = None  # (q14 bytes, per-finger j, (5, 14) J) of the last pose
 
     def _q14(self, q14_rad) -> np.ndarray:
         q = np.asarray(q14_rad, dtype=float).reshape(-1)
@@ -284,16 +297,28 @@ class UHexKinematics:
         return q
 
     def torque_jacobians(self, q14_rad) -> list[np.ndarray]:
-        """Per finger (``uhex.FINGERS`` order) j (n_joints,): tau_joints = j * tau_actuator."""
+        """Per finger (``uhex.FINGERS`` order) j (n_joints,): tau_joints = j * tau_actuator.
+        The result of the last ``q14_rad`` is kept: asking again at the same pose (a 1 kHz loop
+        between two samples, or a read and a step of the simulator) costs a comparison."""
         q = self._q14(q14_rad)
-        return [fl.torque_jacobian(q[self.joint_slices[f]]) for f, fl in zip(uhex.FINGERS, self.fingers)]
+        key = q.tobytes()
+        if self._memo is not None and self._memo[0] == key:
+            return list(self._memo[1])
+        jacs = [fl.torque_jacobian(q[self.joint_slices[f]]) for f, fl in zip(uhex.FINGERS, self.fingers)]
+        for j in jacs:
+            j.flags.writeable = False  # shared by the callers at this pose
+        jac = np.zeros((uhex.N_ACTUATORS, uhex.N_JOINTS))
+        for i, (f, j) in enumerate(zip(uhex.FINGERS, jacs)):
+            jac[i, self.joint_slices[f]] = j
+        jac.flags.writeable = False
+        self._memo = (key, jacs, jac)
+        return list(jacs)
 
     def actuator_jacobian(self, q14_rad) -> np.ndarray:
-        """(5, 14) J with theta_dot = J q_dot and tau_joints (14,) = J^T tau_actuator (5,)."""
-        jac = np.zeros((uhex.N_ACTUATORS, uhex.N_JOINTS))
-        for i, (f, j) in enumerate(zip(uhex.FINGERS, self.torque_jacobians(q14_rad))):
-            jac[i, self.joint_slices[f]] = j
-        return jac
+        """(5, 14) J with theta_dot = J q_dot and tau_joints (14,) = J^T tau_actuator (5,)
+        (read-only; kept with ``torque_jacobians``)."""
+        self.torque_jacobians(q14_rad)
+        return self._memo[2]
 
     def actuator_angles(self, q14_rad) -> np.ndarray:
         """(5,) actuator angles theta [rad] at the operator's joints q14 [rad]."""

@@ -44,6 +44,9 @@ from teleop.errors import TeleopConfigError
 
 #: Slices of each finger's joints into the 14-vector (``hardware.uhex.FINGER_SLICES``).
 FINGER_SLICES: dict[str, slice] = uhex.FINGER_SLICES
+#: First joint of each finger in the 14-vector, and the finger (actuator) of each joint.
+_STARTS = np.array([FINGER_SLICES[f].start for f in uhex.FINGERS])
+_FINGER_OF_JOINT = np.repeat(np.arange(uhex.N_ACTUATORS), [len(uhex.FINGER_JOINTS[f]) for f in uhex.FINGERS])
 
 
 @dataclass(frozen=True)
@@ -123,22 +126,18 @@ class NullSpaceSolver:
         tau_d = np.asarray(tau_desired_14, dtype=float).reshape(-1)
         if tau_d.shape != (uhex.N_JOINTS,) or not np.all(np.isfinite(tau_d)):
             raise TeleopConfigError(f"NullSpaceSolver: expected {uhex.N_JOINTS} finite desired joint torques [N m], got {tau_desired_14!r}")
-        jacs = self._jacobians(q14_rad, jacobians)
-        lam = self.config.effort_weight
-        tau_a, err, sat = np.zeros(uhex.N_ACTUATORS), np.zeros(uhex.N_ACTUATORS), np.zeros(uhex.N_ACTUATORS, dtype=bool)
-        rendered, null = np.zeros(uhex.N_JOINTS), np.zeros(uhex.N_JOINTS)
-        for i, (finger, j) in enumerate(zip(uhex.FINGERS, jacs)):
-            s = FINGER_SLICES[finger]
-            w, td = self._w[s], tau_d[s]
-            jwj, jwt = float(j @ (w * j)), float(j @ (w * td))
-            denom = jwj + lam
-            t = jwt / denom if denom > 0 else 0.0
-            tau_a[i] = min(max(t, -self._limit[i]), self._limit[i])
-            sat[i] = tau_a[i] != t
-            rendered[s] = j * tau_a[i]
-            err[i] = float(np.linalg.norm(td - rendered[s]))
-            null[s] = td - j * (jwt / jwj) if jwj > 0 else td
-        return RenderingResult(tau_a, err, rendered, null, sat)
+        j = np.concatenate(self._jacobians(q14_rad, jacobians))  # (14,): the block diagonal's blocks
+        w = self._w
+        # per finger (the fingers' slices are contiguous, in FINGERS order): j^T W j, j^T W tau_d
+        jwj, jwt = np.add.reduceat(w * j * j, _STARTS), np.add.reduceat(w * j * tau_d, _STARTS)
+        denom = jwj + self.config.effort_weight
+        t = np.divide(jwt, denom, out=np.zeros(uhex.N_ACTUATORS), where=denom > 0)
+        tau_a = np.clip(t, -self._limit, self._limit)
+        rendered = j * tau_a[_FINGER_OF_JOINT]
+        ratio = np.divide(jwt, jwj, out=np.zeros(uhex.N_ACTUATORS), where=jwj > 0)
+        null = tau_d - j * ratio[_FINGER_OF_JOINT]  # (jwj = 0: j = 0 there, null = tau_d)
+        err = np.sqrt(np.add.reduceat((tau_d - rendered) ** 2, _STARTS))
+        return RenderingResult(tau_a, err, rendered, null, tau_a != t)
 
     def solve(self, tau_desired_14, q14_rad=None, jacobians=None) -> tuple[np.ndarray, np.ndarray]:
         """``(tau_actuator_nm (5,), rendering_error_nm (5,))`` for desired joint torques
