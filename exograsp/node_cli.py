@@ -130,6 +130,26 @@ def low_level_gil_switch(interval_s: float = 2e-4) -> None:
     sys.setswitchinterval(interval_s)
 
 
+def unpin_helper_threads() -> int:
+    """Let every thread but this one (Zenoh's transport threads) run on any CPU: a session
+    pins a 1 kHz node process to one CPU, and its transport threads, which share the loop's
+    real-time priority, would otherwise queue behind the loop on that CPU. Returns how many
+    threads were changed."""
+    mine = os.sched_getaffinity(0)
+    everywhere = set(range(os.cpu_count() or 1))
+    if len(mine) != 1 or everywhere == mine or not hasattr(os, "gettid"):
+        return 0
+    changed = 0
+    for tid in os.listdir("/proc/self/task"):
+        if int(tid) != os.gettid():
+            try:
+                os.sched_setaffinity(int(tid), everywhere)
+                changed += 1
+            except OSError:  # the thread ended meanwhile
+                pass
+    return changed
+
+
 def _real_time_scheduled() -> bool:
     """This process runs under ``SCHED_FIFO`` or ``SCHED_RR`` (as 'exograsp session' starts nodes)."""
     policy = getattr(os, "sched_getscheduler", None)
@@ -172,6 +192,7 @@ def _serve(names: tuple[str, ...], spec, duration_s: float | None, wait_ack: boo
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         with ZenohBus(replace(spec.bus, identity=names[0])) as bus:  # identity: the --secure file
+            unpin_helper_threads()
             built = build_nodes(spec, bus, clock, only=names)
             nodes = [built.nodes[n] for n in names]
             configs = built.configs()

@@ -154,7 +154,7 @@ class RealtimeSession:
         fifo = {"exo": p.low_level_fifo_priority, "hand": p.low_level_fifo_priority,
                 "teleop": p.teleop_fifo_priority}.get(name, 0)
         argv = argv or [*self._exograsp, "node", "exo" if name == "calibration" else name, "--spec", str(spec_path),
-                        "--wait-ack", *self._child_sets, *(["--with-teleop"] if self.host("teleop") == name else [])]
+                        "--wait-ack", *self._child_sets, *(["--with-teleop"] if name != "teleop" and self.host("teleop") == name else [])]
         child = Child(name, argv, self.paths.logs, nice=p.low_level_nice if name in low else 0, cpu=cpu,
                       fifo_priority=fifo)
         self.children[name] = child

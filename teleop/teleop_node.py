@@ -130,9 +130,18 @@ class TeleopNodeConfig:
 def _percentiles_ms(samples_s) -> dict:
     if not samples_s:
         return {"n": 0}
-    a = np.asarray(samples_s) * 1e3 + 0.0  # + 0.0: no "-0.0" in lockstep
-    return {"n": int(a.size), "p50": round(float(np.percentile(a, 50)), 4),
-            "p99": round(float(np.percentile(a, 99)), 4), "max": round(float(a.max()), 4)}
+    a = np.sort(np.fromiter(samples_s, float, len(samples_s))) * 1e3 + 0.0  # + 0.0: no "-0.0" in lockstep
+    return {"n": int(a.size), "p50": round(_quantile(a, 0.5), 4), "p99": round(_quantile(a, 0.99), 4),
+            "max": round(float(a[-1]), 4)}
+
+
+def _quantile(sorted_a: np.ndarray, q: float) -> float:
+    """``np.percentile(a, 100 q)`` (linear interpolation) of an already sorted array, without
+    its overhead (this runs inside a 1 kHz cycle): h = (n - 1) q, a[lo] + (h - lo)(a[lo+1] - a[lo])."""
+    h = (sorted_a.size - 1) * q
+    lo = int(h)
+    hi = min(lo + 1, sorted_a.size - 1)
+    return float(sorted_a[lo] + (h - lo) * (sorted_a[hi] - sorted_a[lo]))
 
 
 class TeleopNode(Node):
@@ -318,7 +327,7 @@ class TeleopNode(Node):
         if self._status_t0 is not None and now_s > self._status_t0:
             rate_hz = round((self.cycles - self._status_cycles0) / (now_s - self._status_t0), 2)
         self._status_t0, self._status_cycles0 = now_s, self.cycles
-        compute_ms = np.asarray(self._compute_s) * 1e3
+        compute_ms = np.fromiter(self._compute_s, float, len(self._compute_s)) * 1e3
         watchdogs = {}
         for inbox in (self.exo, self.hand):
             age_s = inbox.watchdog.age_s()

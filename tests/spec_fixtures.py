@@ -37,6 +37,7 @@ SPECIAL = {
     "teleop.mapping.ring_weights": [0.6, 0.4], "teleop.mapping.little_weights": [0.4, 0.6],
     "teleop.calibration.lower_percentile": 2.0, "teleop.calibration.upper_percentile": 98.0,
     "process.low_level_cpus": [1, 0], "process.low_level_nice": -9,
+    "process.teleop_in": "own",
 }
 
 

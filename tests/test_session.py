@@ -36,8 +36,9 @@ def calibration_dir(tmp_path_factory):
 def test_killing_the_exo_node_holds_the_hand_and_zeroes_the_feedback(tmp_path, calibration_dir):
     from recordings.reader import Recording
 
+    # the teleop node in a process of its own (by default it runs in the exo's, and dies with it)
     config = load_spec(values={"operator.calibration_dir": str(calibration_dir), "session.duration_s": 7.0,
-                               "scenario.object.name": "glass"})
+                               "scenario.object.name": "glass", "process.teleop_in": "own"})
     out = io.StringIO()
     session = RealtimeSession(config, out_dir=tmp_path, session_id=new_session_id(), status_stream=out)
     killed = {}

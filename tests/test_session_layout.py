@@ -1,0 +1,50 @@
+"""Where the teleop node runs in a real-time session (``process.teleop_in``): by default in the
+exo node's process, stepped right after the exo in its 1 kHz loop."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+
+from exograsp.paths import calibration_path
+from exograsp.session import RealtimeSession
+from exograsp.sim_scenario import virtual_calibration
+from exograsp.spec import SpecError
+from exograsp.spec_io import load_spec
+from exograsp.operator_calibration import save_calibration
+from recordings.recorder import new_session_id
+from teleop.bus import topics
+
+
+def test_teleop_in_names_a_known_host():
+    assert load_spec().process.teleop_in == "exo"
+    assert load_spec(values={"process.teleop_in": "own"}).process.teleop_in == "own"
+    with pytest.raises(SpecError, match="teleop_in"):
+        load_spec(values={"process.teleop_in": "hand"})
+
+
+@pytest.mark.slow
+def test_the_teleop_node_runs_in_the_exo_loop_and_handles_each_sample_in_its_cycle(tmp_path):
+    from recordings.reader import Recording
+
+    spec = load_spec(values={"operator.calibration_dir": str(tmp_path / "calibration"), "session.duration_s": 4.0,
+                             "scenario.object.name": "glass", "teleop.rate_hz": 1000.0})
+    save_calibration(calibration_path(spec), *virtual_calibration(spec))
+    session = RealtimeSession(spec, out_dir=tmp_path, session_id=new_session_id(), status_stream=io.StringIO())
+    result = session.run()
+    assert not result.died, result.died
+    assert "teleop" not in session.children and {"exo", "hand", "recorder"} <= set(session.children)
+    exo, teleop = result.summaries["exo"], result.summaries["teleop"]
+    assert exo["process"] == teleop["process"] == "exo+teleop"
+    assert teleop["rate"]["cycles"] == exo["rate"]["cycles"] > 1000  # one loop steps both
+    assert teleop["counters"]["published"] == teleop["rate"]["cycles"]  # a hand command every cycle
+    with Recording(result.recording) as rec:
+        samples = [x for _, m in rec.messages([topics.STATUS]) for x in json.loads(m.data)["latency_samples_ms"]]
+        exo_samples = rec.message_counts[topics.EXO_JOINT_STATES]
+        assert rec.message_counts[topics.HAND_COMMANDS] > 0.9 * teleop["rate"]["cycles"]
+    # every exo sample is mapped in the cycle that published it: no sample skipped, well below a period
+    assert len(samples) > 0.9 * exo_samples
+    assert np.median(samples) < 1.0
