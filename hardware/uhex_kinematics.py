@@ -74,6 +74,9 @@ class FingerLinkage:
         bad = {k: v for k, v in lengths.items() if not v > 0}
         if bad:
             raise LinkageClosureError(f"{cfg.finger} linkage: lengths must be positive, got {bad}")
+        self._consts = (float(cfg.base_m[0]), float(cfg.base_m[1]), cfg.crank_m, tuple(cfg.coupler_p1_m),
+                        tuple(cfg.coupler_p2_m), *cfg.contact1_m, *cfg.contact2_m, cfg.proximal_length_m,
+                        cfg.link1_m**2, cfg.link2_m**2)
         self._lo = np.radians([cfg.q1_range_deg[0], cfg.q2_range_deg[0]])
         self._hi = np.radians([cfg.q1_range_deg[1], cfg.q2_range_deg[1]])
         self._last: tuple | None = None  # (q1, q2, (phi, psi, F_x, F_q)) of the last solve
@@ -82,31 +85,30 @@ class FingerLinkage:
 
     # --- closure -------------------------------------------------------------------------
     def _residual(self, phi: float, psi: float, q1: float, q2: float):
-        """Residuals F (2,), F_x (2,2) and F_q (2,2) of the closure at (phi, psi, q)."""
-        c = self.config
-        ax, ay = c.base_m
-        bx, by = ax + c.crank_m * math.cos(phi), ay + c.crank_m * math.sin(phi)
+        """Residuals F (2,), F_x (2,2) and F_q (2,2) of the closure at (phi, psi, q).
+
+        (Written out in scalars, with the config's numbers read once in ``_consts``: a 1 kHz
+        loop calls this a few times per finger and cycle.)"""
+        ax, ay, r, (p1x, p1y), (p2x, p2y), t1, h1, t2, h2, l1, link1_sq, link2_sq = self._consts
+        bx, by = ax + r * math.cos(phi), ay + r * math.sin(phi)
         cs, sn = math.cos(psi), math.sin(psi)
-        rp = [(cs * p[0] - sn * p[1], sn * p[0] + cs * p[1]) for p in (c.coupler_p1_m, c.coupler_p2_m)]
-        u1, n1 = (math.cos(q1), -math.sin(q1)), (math.sin(q1), math.cos(q1))
+        r1x, r1y = cs * p1x - sn * p1y, sn * p1x + cs * p1y
+        r2x, r2y = cs * p2x - sn * p2y, sn * p2x + cs * p2y
+        u1x, u1y, n1x, n1y = math.cos(q1), -math.sin(q1), math.sin(q1), math.cos(q1)
         a2 = q1 + q2
-        u2, n2 = (math.cos(a2), -math.sin(a2)), (math.sin(a2), math.cos(a2))
-        t1, h1 = c.contact1_m
-        t2, h2 = c.contact2_m
-        l1 = c.proximal_length_m
-        c1 = (t1 * u1[0] + h1 * n1[0], t1 * u1[1] + h1 * n1[1])
-        c2 = (l1 * u1[0] + t2 * u2[0] + h2 * n2[0], l1 * u1[1] + t2 * u2[1] + h2 * n2[1])
-        dc1_q1 = (-t1 * n1[0] + h1 * u1[0], -t1 * n1[1] + h1 * u1[1])
-        dc2_q2 = (-t2 * n2[0] + h2 * u2[0], -t2 * n2[1] + h2 * u2[1])
-        dc2_q1 = (-l1 * n1[0] + dc2_q2[0], -l1 * n1[1] + dc2_q2[1])
-        db = (-c.crank_m * math.sin(phi), c.crank_m * math.cos(phi))
-        e1 = (bx + rp[0][0] - c1[0], by + rp[0][1] - c1[1])
-        e2 = (bx + rp[1][0] - c2[0], by + rp[1][1] - c2[1])
-        dot = lambda a, b: a[0] * b[0] + a[1] * b[1]  # noqa: E731
-        perp = lambda v: (-v[1], v[0])  # noqa: E731
-        f = (dot(e1, e1) - c.link1_m**2, dot(e2, e2) - c.link2_m**2)
-        fx = ((2 * dot(e1, db), 2 * dot(e1, perp(rp[0]))), (2 * dot(e2, db), 2 * dot(e2, perp(rp[1]))))
-        fq = ((-2 * dot(e1, dc1_q1), 0.0), (-2 * dot(e2, dc2_q1), -2 * dot(e2, dc2_q2)))
+        u2x, u2y, n2x, n2y = math.cos(a2), -math.sin(a2), math.sin(a2), math.cos(a2)
+        c1x, c1y = t1 * u1x + h1 * n1x, t1 * u1y + h1 * n1y
+        c2x, c2y = l1 * u1x + t2 * u2x + h2 * n2x, l1 * u1y + t2 * u2y + h2 * n2y
+        d1x, d1y = -t1 * n1x + h1 * u1x, -t1 * n1y + h1 * u1y  # dC1/dq1
+        d22x, d22y = -t2 * n2x + h2 * u2x, -t2 * n2y + h2 * u2y  # dC2/dq2
+        d21x, d21y = -l1 * n1x + d22x, -l1 * n1y + d22y  # dC2/dq1
+        dbx, dby = -r * math.sin(phi), r * math.cos(phi)
+        e1x, e1y = bx + r1x - c1x, by + r1y - c1y
+        e2x, e2y = bx + r2x - c2x, by + r2y - c2y
+        f = (e1x * e1x + e1y * e1y - link1_sq, e2x * e2x + e2y * e2y - link2_sq)
+        fx = ((2 * (e1x * dbx + e1y * dby), 2 * (e1x * -r1y + e1y * r1x)),
+              (2 * (e2x * dbx + e2y * dby), 2 * (e2x * -r2y + e2y * r2x)))
+        fq = ((-2 * (e1x * d1x + e1y * d1y), 0.0), (-2 * (e2x * d21x + e2y * d21y), -2 * (e2x * d22x + e2y * d22y)))
         return f, fx, fq
 
     def _newton(self, phi: float, psi: float, q1: float, q2: float, rtol: float = 1e-13):
@@ -187,23 +189,11 @@ class FingerLinkage:
             return last[2]
         x = None
         if last is not None and abs(last[0] - q1) < 0.02 and abs(last[1] - q2) < 0.02:
-            x = self._newton(*self._predict(last, q1, q2), q1, q2)
+            x = self._newton(last[2][0], last[2][1], q1, q2)
         if x is None:
             x = self._solve_from_grid(q1, q2)
         self._last = (q1, q2, x)
         return x
-
-    @staticmethod
-    def _predict(last, q1: float, q2: float) -> tuple[float, float]:
-        """First-order start for Newton at (q1, q2) from the last solution: x + dx/dq dq with
-        dx/dq = -F_x^-1 F_q (the derivatives of the last solve); its error is O(dq^2), so one
-        Newton step usually meets the tolerance."""
-        (phi, psi, fx, fq), dq1, dq2 = last[2], q1 - last[0], q2 - last[1]
-        det = fx[0][0] * fx[1][1] - fx[0][1] * fx[1][0]
-        if det == 0.0:
-            return phi, psi
-        b0, b1 = fq[0][0] * dq1 + fq[0][1] * dq2, fq[1][0] * dq1 + fq[1][1] * dq2  # F_q dq
-        return phi - (fx[1][1] * b0 - fx[0][1] * b1) / det, psi - (-fx[1][0] * b0 + fx[0][0] * b1) / det
 
     def _solve_from_grid(self, q1: float, q2: float) -> tuple[float, float, tuple, tuple]:
         n = self.GRID
