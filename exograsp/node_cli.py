@@ -3,6 +3,7 @@
     exograsp node hand --spec sessions/20261215-101500-ab12cd.spec.toml
     exograsp node exo --spec session.toml --set teleop.passivity.enabled=false
     exograsp node teleop --set 'teleop.force_reflection.gain=[0.0, 0.3, 0.3, 0.3, 0.3]'
+    exograsp node exo --with-teleop --spec FILE    # the exo and the teleop law in one 1 kHz loop
 
 The node is built from the session spec by ``exograsp.build.build_nodes(only=NAME)``, the
 same builder lockstep uses. It reports READY on the bus (with the configs it built) until

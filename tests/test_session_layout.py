@@ -48,3 +48,27 @@ def test_the_teleop_node_runs_in_the_exo_loop_and_handles_each_sample_in_its_cyc
     # every exo sample is mapped in the cycle that published it: no sample skipped, well below a period
     assert len(samples) > 0.9 * exo_samples
     assert np.median(samples) < 1.0
+
+
+class _Slow:
+    """A node stepped every 10th cycle of a 1 kHz loop."""
+
+    period_s = 0.01
+
+    def counters(self):
+        return {"cycles": 42, "overruns": 3}
+
+
+def test_a_node_slower_than_its_loop_reports_its_own_cycles_and_overruns():
+    from exograsp.node_cli import _node_rate
+    from teleop.rate import RateStats
+
+    stats = RateStats(1000.0, 420, 7, 1e-3, 1e-5, 2e-3)
+    slow = _node_rate(_Slow(), stats)
+    assert slow["rate_hz"] == 100.0 and slow["cycles"] == 42 and slow["overruns"] == 3
+    assert slow["loop_rate_hz"] == 1000.0 and slow["max_period_s"] == 2e-3
+
+    class Fast(_Slow):
+        period_s = 1e-3
+
+    assert _node_rate(Fast(), stats) == stats.as_dict()  # stepped every cycle: the loop's own figures
