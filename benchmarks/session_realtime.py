@@ -88,8 +88,9 @@ def bench(quick: bool):
     rows = []
     with tempfile.TemporaryDirectory() as tmp:  # one operator calibration for every run
         for label, rate, teleop_in in RUNS:
-            r, attempt = _with_retry(lambda: run_session(3.0 if quick else 20.0, rate_hz=rate, out_dir=Path(tmp),
-                                                         sets=(f'process.teleop_in="{teleop_in}"',)))
+            sets = (f'process.teleop_in="{teleop_in}"',)
+            r, attempt = _with_retry(lambda rate=rate, sets=sets: run_session(3.0 if quick else 20.0, rate_hz=rate,
+                                                                              out_dir=Path(tmp), sets=sets))
             load = f"load {r['load'][0]:.1f}->{r['load'][1]:.1f}" + (f", attempt {attempt}" if attempt > 1 else "")
             own = teleop_in == "own"
             for node, (hz, cycles, overruns, _) in r["nodes"].items():

@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 
+from exograsp.node_cli import _node_rate
 from exograsp.paths import calibration_path
 from exograsp.session import RealtimeSession
 from exograsp.sim_scenario import virtual_calibration
@@ -17,6 +18,7 @@ from exograsp.spec_io import load_spec
 from exograsp.operator_calibration import save_calibration
 from recordings.recorder import new_session_id
 from teleop.bus import topics
+from teleop.rate import RateStats
 
 
 def test_teleop_in_names_a_known_host():
@@ -28,7 +30,7 @@ def test_teleop_in_names_a_known_host():
 
 @pytest.mark.slow
 def test_the_teleop_node_runs_in_the_exo_loop_and_handles_each_sample_in_its_cycle(tmp_path):
-    from recordings.reader import Recording
+    from recordings.reader import Recording  # (heavy: mcap)
 
     spec = load_spec(values={"operator.calibration_dir": str(tmp_path / "calibration"), "session.duration_s": 4.0,
                              "scenario.object.name": "glass", "teleop.rate_hz": 1000.0})
@@ -60,9 +62,6 @@ class _Slow:
 
 
 def test_a_node_slower_than_its_loop_reports_its_own_cycles_and_overruns():
-    from exograsp.node_cli import _node_rate
-    from teleop.rate import RateStats
-
     stats = RateStats(1000.0, 420, 7, 1e-3, 1e-5, 2e-3)
     slow = _node_rate(_Slow(), stats)
     assert slow["rate_hz"] == 100.0 and slow["cycles"] == 42 and slow["overruns"] == 3
