@@ -12,7 +12,7 @@ commands. Timings on a shared machine vary: say the load when quoting them.
 
 The processes run as ``exograsp session`` runs them: the hand node under ``SCHED_FIFO``
 (``--hand-fifo``, the spec's ``process.low_level_fifo_priority``; only its loop thread, see
-``exograsp.node_cli.loop_thread_only_real_time``) and the recorder at ``--recorder-nice``
+``exograsp.node_cli.helper_threads_off_the_loop``) and the recorder at ``--recorder-nice``
 (where the system refuses, a warning and the normal policy). The load generator is not part
 of the system under test: it publishes payloads encoded beforehand (``CachedTraffic``: a
 cycle of ``CACHE_TICKS`` distinct messages per topic, so it costs the bus's put only; its

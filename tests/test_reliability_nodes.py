@@ -185,7 +185,7 @@ def test_a_1000_nm_exo_command_is_clipped_to_the_actuator_limit_and_counted_at_t
 
 _LOOP_THREAD_ONLY = """
 import json, os, threading, zenoh
-from exograsp.node_cli import loop_thread_only_real_time
+from exograsp.node_cli import helper_threads_off_the_loop
 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
 conf = zenoh.Config()
 conf.insert_json5("scouting/multicast/enabled", "false")
@@ -197,7 +197,7 @@ def priorities():
     return {int(tid): (os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority,
                        os.getpriority(os.PRIO_PROCESS, int(tid))) for tid in os.listdir("/proc/self/task")}
 before = priorities()
-changed = loop_thread_only_real_time()
+changed = helper_threads_off_the_loop()
 after = priorities()
 me = threading.get_native_id()
 print(json.dumps([sum(p[:2] == (os.SCHED_FIFO, 10) for p in before.values()), changed, after[me][:2] == (os.SCHED_FIFO, 10),
