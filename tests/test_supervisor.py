@@ -105,8 +105,9 @@ def test_a_killed_exo_process_is_restarted_and_the_session_and_its_recording_go_
     from recordings.reader import Recording
     from recordings.recorder import new_session_id
 
+    # the teleop node in a process of its own, so that its watchdog can be seen going stale
     spec = load_spec(values={"operator.calibration_dir": str(calibration_dir), "session.duration_s": 16.0,
-                             "scenario.object.name": "glass"})
+                             "scenario.object.name": "glass", "process.teleop_in": "own"})
     out = io.StringIO()
     session = RealtimeSession(spec, out_dir=tmp_path, session_id=new_session_id(), status_stream=out)
     killed: dict = {}
