@@ -21,14 +21,17 @@ from exograsp.paths import calibration_path
 from exograsp.spec_io import driver_options_class, spec_to_dict
 from hardware import uhex
 from hardware.uhex_kinematics import UHexKinematics
+from teleop.bus import topics
 from sim_backend.errors import SimError
 from sim_backend.objects import make_object
 from teleop.calibration import Calibration
 from teleop.nodes import ExoNode, ExoNodeConfig, HandNode, HandNodeConfig
 from teleop.nodes.node import Node, every_n_cycles
+from teleop.nodes.channel_ports import ExoChannelPort, HandChannelPort, LinkEmulator, power_scale
 from teleop.nodes.ports import PassivityPort
 from exograsp.operator_calibration import load_calibration
 from teleop.passivity import PassivityController
+from teleop.passivity_twoport import MasterPort
 from teleop.teleop_node import TeleopLaws, TeleopNode, TeleopNodeConfig
 
 log = logging.getLogger(__name__)
@@ -64,6 +67,7 @@ class Built:
             if name == "exo" and self.port is not None:
                 c["passivity"] = spec_to_dict(self.port.controller.config)
                 c["passivity_publish_every"] = self.port.publish_every
+                c["passivity_two_port"] = isinstance(self.port, ExoChannelPort)
             if name == "exo" and self.operator_events is not None:
                 op = self.operator_events.operator
                 c["operator"] = {"program": getattr(op.program, "name", None), "seed": getattr(op.program, "seed", None)}
@@ -149,7 +153,13 @@ def _build_exo(spec: SessionSpec, bus, clock, built: Built, scene=None) -> None:
                              else sim_scenario.seeded_operator(spec.scenario.program, spec.session.seed))
     driver = _driver("exo", spec, clock, **extra)
     every = every_n_cycles(e.rate_hz, p.publish_hz, "teleop.passivity.publish_hz")
-    built.port = PassivityPort(PassivityController(1.0 / e.rate_hz, uhex.N_ACTUATORS, p.law_config()), bus, clock, every)
+    if p.two_port:
+        energy_every = every_n_cycles(e.rate_hz, topics.ENERGY_RATE_HZ, "the two-port's energy rate")
+        master = MasterPort(1.0 / e.rate_hz, uhex.N_ACTUATORS, p.law_config())
+        built.port = ExoChannelPort(master, _power_scale(spec), bus, clock, every, energy_every)
+    else:
+        built.port = PassivityPort(PassivityController(1.0 / e.rate_hz, uhex.N_ACTUATORS, p.law_config()), bus, clock,
+                                   every)
     built.nodes["exo"] = ExoNode(driver, bus, clock, base_config(e, ExoNodeConfig), port_controller=built.port,
                                  limits=e.limits)
     built.operator_events = sim_scenario.OperatorEvents.for_driver(driver, bus, clock)
@@ -180,7 +190,28 @@ def _build_hand(spec: SessionSpec, bus, clock, built: Built, scene=None) -> None
         built.extras.insert(0, approach)
     else:
         driver = _driver("hand", spec, clock)
-    built.nodes["hand"] = HandNode(driver, bus, clock, base_config(h, HandNodeConfig), limits=h.limits)
+    built.nodes["hand"] = HandNode(driver, bus, clock, base_config(h, HandNodeConfig), limits=h.limits,
+                                   channel_port=_hand_channel_port(spec, bus, clock))
+
+
+def _power_scale(spec: SessionSpec):
+    t = spec.teleop
+    try:
+        return power_scale(t.force_reflection.gain, t.feedback_gain)
+    except ValueError as exc:
+        raise SpecError(f"teleop.passivity.two_port: {exc}") from None
+
+
+def _hand_channel_port(spec: SessionSpec, bus, clock) -> HandChannelPort | None:
+    """The hand side of the two-port (None without ``teleop.passivity.two_port``); its energy
+    goes out through the session's injected feedback delay and loss."""
+    t = spec.teleop
+    if not t.passivity.two_port:
+        return None
+    link = LinkEmulator(t.feedback_delay_s, t.feedback_loss, t.feedback_loss_seed + 1)
+    every = every_n_cycles(spec.hand.rate_hz, topics.ENERGY_RATE_HZ, "the two-port's energy rate")
+    return HandChannelPort.for_hand(_power_scale(spec), t.force_reflection, bus, clock, t.passivity.enabled, every,
+                                    link)
 
 
 def _build_teleop(spec: SessionSpec, bus, clock, calibration: Calibration | None) -> TeleopNode:

@@ -55,15 +55,16 @@ PUBLISHES: dict[str, tuple[str, ...]] = {
     "teleop": (topics.HAND_COMMANDS, topics.EXO_MOTOR_COMMANDS, topics.FEEDBACK, topics.RENDERING,
                topics.STATUS, topics.EVENTS, topics.CONTROL, topics.READY),
     "hand": (topics.HAND_JOINT_STATES, topics.HAND_CHANNEL_STATES, topics.OBJECT_POSE, topics.WRIST_POSE,
-             topics.READY),
-    "exo": (topics.EXO_JOINT_STATES, topics.EXO_MOTOR_STATES, topics.PASSIVITY, topics.EVENTS, topics.READY),
+             topics.ENERGY_HAND, topics.READY),
+    "exo": (topics.EXO_JOINT_STATES, topics.EXO_MOTOR_STATES, topics.PASSIVITY, topics.ENERGY_EXO, topics.EVENTS,
+            topics.READY),
     "recorder": (topics.EVENTS, topics.READY),
     "monitor": (),
 }
 #: Keys each client identity receives (put delivered to it); recorder and monitor get all.
 RECEIVES: dict[str, tuple[str, ...]] = {
-    "hand": (topics.HAND_COMMANDS, topics.CONTROL),
-    "exo": (topics.EXO_MOTOR_COMMANDS, topics.CONTROL),
+    "hand": (topics.HAND_COMMANDS, topics.ENERGY_EXO, topics.CONTROL),
+    "exo": (topics.EXO_MOTOR_COMMANDS, topics.ENERGY_HAND, topics.CONTROL),
     "recorder": ("exograsp/**",),
     "monitor": ("exograsp/**",),
 }

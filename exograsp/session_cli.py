@@ -71,6 +71,9 @@ def register(subparsers) -> None:
     g.add_argument("--packet-loss", type=float, default=None, metavar="P",
                    help="teleop.feedback_loss: each force-path packet is lost with probability P (0)")
     g.add_argument("--no-passivity", action="store_true", help="teleop.passivity.enabled = false (still observed)")
+    g.add_argument("--two-port", action="store_true",
+                   help="teleop.passivity.two_port = true: the exo <-> hand channel's two-port controller, its "
+                        "energy exchange through the feedback delay and loss")
     g.add_argument("--no-record", action="store_true", help="recorder.enabled = false")
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="bus.connect (repeatable)")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="bus.listen (repeatable)")
@@ -85,7 +88,7 @@ def shorthand_sets(args) -> list[str]:
     if args.feedback_delay_ms is not None:
         sets.append(f"teleop.feedback_delay_s={args.feedback_delay_ms * 1e-3!r}")
     sets += [s for flag, s in (("no_feedback", "teleop.feedback=false"), ("no_passivity", "teleop.passivity.enabled=false"),
-                               ("no_record", "recorder.enabled=false")) if getattr(args, flag)]
+                               ("two_port", "teleop.passivity.two_port=true"), ("no_record", "recorder.enabled=false")) if getattr(args, flag)]
     return sets + bus_sets(args)
 
 

@@ -216,9 +216,12 @@ class PassivitySpec(PassivityConfig):
     """``[teleop.passivity]``: ``PassivityConfig`` of the controller at the exo's actuator
     ports, plus ``publish_hz`` of PASSIVITY (100 Hz). For a sim exo the loader fills the
     optional model ``port_mass_nm_s_rad`` with ``sim_scenario.sim_damping_caps`` unless given
-    (it can only make the controller more cautious)."""
+    (it can only make the controller more cautious). ``two_port``: the exo <-> hand channel's
+    two-port controller instead (``teleop.nodes.channel_ports``: each side's budget is the
+    other's energy, exchanged on ``exograsp/teleop/energy/*``; False, the one-port)."""
 
     publish_hz: float = 100.0
+    two_port: bool = False
 
     def law_config(self) -> PassivityConfig:
         return base_config(self, PassivityConfig)

@@ -13,6 +13,7 @@ _PUBLIC: dict[str, str] = {
     "teleop.rate": "RateLimiter", "teleop.watchdog": "Watchdog", "teleop.runner": "run_lockstep run_realtime",
     "teleop.nodes": "HandNode HandNodeConfig ExoNode ExoNodeConfig",
     "teleop.nodes.ports": "PassivityPort",
+    "teleop.nodes.channel_ports": "ExoChannelPort HandChannelPort LinkEmulator",
     "teleop.teleop_node": "TeleopNode TeleopNodeConfig", "teleop.laws": "TeleopLaws",
     "teleop.calibration": "Calibration CalibrationRecorder GuidedCalibration",
     "teleop.mapping": "JointMapping MappingConfig fit_thumb_coefficients",

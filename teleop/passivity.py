@@ -177,8 +177,8 @@ S_GRID = np.linspace(0.0, 1.0, 33)
 S_RISE = 0.25
 #: the smallest port response kept [rad/s per N m] (an infinitely heavy port is not believed)
 KAPPA_MIN = 1e-3
-#: how fast the identified response may fall per step (a time constant of 1000 steps)
-KAPPA_DECAY = 0.999
+#: how fast the identified response may fall per step (a time constant of 100 steps)
+KAPPA_DECAY = 0.99
 #: the deficit damper's cap as a fraction of the identified port mass M = 1 / kappa
 DAMPING_CAP_OF_M = 0.5
 

@@ -35,17 +35,24 @@ from teleop.errors import TeleopConfigError
 from teleop.passivity import PassivityConfig, PassivityController
 
 
-def _keep(step_in_j: np.ndarray, budget_j: np.ndarray) -> np.ndarray:
-    """The part of this step's input energy a side keeps to repair its deficit (n,) [J]."""
-    return np.minimum(np.maximum(step_in_j, 0.0), np.maximum(-budget_j, 0.0))
+def _keep(step_in_j: np.ndarray, budget_j: np.ndarray, reserve_j) -> np.ndarray:
+    """The part of this step's input energy a side keeps to bring its budget up to its
+    reserve (n,) [J] (the rest is handed to the other side)."""
+    return np.minimum(np.maximum(step_in_j, 0.0), np.maximum(reserve_j - budget_j, 0.0))
+
+
+#: input energy the exo side keeps for itself before handing the rest to the hand [J]
+MASTER_RESERVE_J = 3e-5
 
 
 class MasterPort:
     """The exo side: ``filter(q_rad, f_nm, remote_in_j, dt_s)`` with ``remote_in_j`` the
     hand's newest received ``E_in`` (in exo units); ``energy_in_j`` is what to send."""
 
-    def __init__(self, dt_s: float, n_ports: int = 5, config: PassivityConfig | None = None) -> None:
+    def __init__(self, dt_s: float, n_ports: int = 5, config: PassivityConfig | None = None,
+                 reserve_j: float = MASTER_RESERVE_J, port_floor: bool = True) -> None:
         self.pc = PassivityController(dt_s, n_ports, config)
+        self.reserve_j, self.port_floor = float(reserve_j), bool(port_floor)
         self.n_ports = n_ports
         self.kept_j = np.zeros(n_ports)
         self.remote_in_j = np.zeros(n_ports)
@@ -61,18 +68,33 @@ class MasterPort:
         return self.pc.observer.energy_in_j - self.kept_j
 
     @property
-    def budget_j(self) -> np.ndarray:
+    def channel_budget_j(self) -> np.ndarray:
+        """``W_m``: what the hand put in (received) plus what was kept, less what went out [J]."""
         return self.remote_in_j + self.kept_j - self.pc.observer.energy_out_j
 
+    @property
+    def budget_j(self) -> np.ndarray:
+        """What the torque may spend: ``W_m``, and with ``port_floor`` never more than the
+        one-port budget of the exo port itself (a remote side whose energy is wrong, e.g. a
+        torque estimated from currents, can then only make the exo more cautious)."""
+        w = self.channel_budget_j
+        return np.minimum(w, self.pc.budget_j) if self.port_floor else w
+
+    def observe(self, q_rad, remote_in_j, dt_s: float | None = None) -> None:
+        """Book the last step (every cycle, used command or not) and take in ``remote_in_j``."""
+        pc = self.pc
+        remote = pc.observer.vector(remote_in_j, "remote E_in [J]")
+        before = self.channel_budget_j
+        pc.observe(q_rad, pc.dt_s if dt_s is None else float(dt_s))
+        self.kept_j += _keep(pc.observer.step_in_j, before, self.reserve_j)
+        self.remote_in_j = np.maximum(self.remote_in_j, remote)  # monotone: an old packet never lowers it
+
     def filter(self, q_rad, f_nm, remote_in_j, dt_s: float | None = None) -> np.ndarray:
+        """Observe, then the torque to apply (n,) [N m] within the channel budget."""
         pc = self.pc
         dt = pc.dt_s if dt_s is None else float(dt_s)
         f = pc.observer.vector(f_nm, "f [N m]")
-        remote = pc.observer.vector(remote_in_j, "remote E_in [J]")
-        before = self.budget_j
-        pc.observe(q_rad, dt)
-        self.kept_j += _keep(pc.observer.step_in_j, before)
-        self.remote_in_j = np.maximum(self.remote_in_j, remote)  # monotone: an old packet never lowers it
+        self.observe(q_rad, remote_in_j, dt)
         return pc.control(f, self.budget_j, dt)
 
     def applied(self, tau_nm) -> None:
@@ -82,18 +104,34 @@ class MasterPort:
 class SlavePort:
     """The hand side, position-type PC: ``position(q_cmd, force, remote_in_j)`` gives the
     target to apply; ``observe(q, force)`` books what happened (``force``: what the hand
-    applies to the environment, positive along ``q``)."""
+    applies to the environment, positive along ``q``). ``groups`` (m,) maps each of the m
+    position coordinates to its port (default: one port each): a port's energy is the sum
+    over its coordinates, and an overspending step is shortened on all of them alike.
 
-    def __init__(self, n_ports: int, enabled: bool = True) -> None:
+    ``held_force``: how a step is booked. False (default): the trapezoid
+    ``(F(n-1) + F(n)) / 2 dq``, exact when the environment's force follows the position at
+    once (a spring at the target, the sweep's plant). True: ``F(n-1) dq``, exact for a
+    piecewise-constant target handed to a device's own position loop, whose force cannot jump
+    with the target (the SVH); then the shortening ``F dq <= W`` is exact too."""
+
+    def __init__(self, n_ports: int, enabled: bool = True, reserve_j: float = 0.0, groups=None,
+                 held_force: bool = False) -> None:
         if int(n_ports) < 1:
             raise TeleopConfigError(f"SlavePort: n_ports must be >= 1, got {n_ports!r}")
         n = self.n_ports = int(n_ports)
-        self.enabled = enabled
+        self.groups = np.arange(n) if groups is None else np.asarray(groups, dtype=int).reshape(-1)
+        if self.groups.size < 1 or self.groups.min() < 0 or self.groups.max() >= n:
+            raise TeleopConfigError(f"SlavePort: groups must be port indices 0..{n - 1}, got {groups!r}")
+        self.enabled, self.reserve_j, self.held_force = enabled, float(reserve_j), bool(held_force)
         self.energy_out_j, self.kept_j, self.remote_in_j = np.zeros(n), np.zeros(n), np.zeros(n)
         self._energy_in_j = np.zeros(n)
         self.q_rad: np.ndarray | None = None
-        self.force = np.zeros(n)
+        self.force = np.zeros(self.groups.size)
         self.limited = np.zeros(n, dtype=bool)
+
+    def _sum(self, x: np.ndarray) -> np.ndarray:
+        """Per port, the sum over its coordinates (n_ports,)."""
+        return np.bincount(self.groups, weights=x, minlength=self.n_ports)
 
     @property
     def energy_in_j(self) -> np.ndarray:
@@ -104,26 +142,29 @@ class SlavePort:
         return self.remote_in_j + self.kept_j - self.energy_out_j
 
     def position(self, q_cmd, force, remote_in_j, dt_s: float | None = None) -> np.ndarray:
-        """The target (n,) [rad]: ``q_cmd`` or, when the step would overspend, a shorter step."""
+        """The target (m,) [rad]: ``q_cmd`` or, where a port's step would overspend, a
+        shorter step of that port's coordinates."""
         q_cmd = np.asarray(q_cmd, dtype=float)
         self.remote_in_j = np.maximum(self.remote_in_j, np.asarray(remote_in_j, dtype=float))
         if self.q_rad is None or not self.enabled:
+            self.limited = np.zeros(self.n_ports, dtype=bool)
             return q_cmd
         dq = q_cmd - self.q_rad
-        out_j = np.asarray(force, dtype=float) * dq
+        out_j = self._sum(np.asarray(force, dtype=float) * dq)
         budget = np.maximum(self.budget_j, 0.0)
         over = out_j > budget
         scale = np.ones(self.n_ports)
         scale[over] = budget[over] / out_j[over]
         self.limited = over
-        return self.q_rad + scale * dq
+        return self.q_rad + scale[self.groups] * dq
 
     def observe(self, q_rad, force) -> None:
         q, f = np.asarray(q_rad, dtype=float), np.asarray(force, dtype=float)
         if self.q_rad is not None:
-            e_in = -0.5 * (self.force + f) * (q - self.q_rad)  # into the channel from the environment
+            f_step = self.force if self.held_force else 0.5 * (self.force + f)
+            e_in = -self._sum(f_step * (q - self.q_rad))  # into the channel from the environment
             before = self.budget_j
-            self.kept_j += _keep(e_in, before)
+            self.kept_j += _keep(e_in, before, self.reserve_j)
             self._energy_in_j += np.maximum(e_in, 0.0)
             self.energy_out_j += np.maximum(-e_in, 0.0)
         self.q_rad, self.force = q.copy(), f.copy()

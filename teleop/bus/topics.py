@@ -7,6 +7,8 @@ The QoS follows what each topic is for (``docs/bus.md`` gives the reasons):
   stall the teleop loop behind a slow link.
 - **control-loop states** (read by the teleop node every cycle): best effort, drop,
   express, ``INTERACTIVE_HIGH``: the next sample is 5 ms away; late data is useless.
+- **energy exchange** of the two-port (``ENERGY_EXO``, ``ENERGY_HAND``): as the control-loop
+  states: the energies are cumulative and monotone, so a lost packet is covered by the next.
 - **monitoring streams** (passivity, rendering, feedback, poses, status): best effort,
   drop, batched, ``DATA``: for recording and plots, never in the way of the loop.
 - **events** (episode markers): reliable, congestion *block*, ``DATA_HIGH``: rare and each
@@ -33,6 +35,8 @@ HAND_JOINT_STATES = "exograsp/hand/joint_states"
 HAND_CHANNEL_STATES = "exograsp/hand/channel_states"
 HAND_COMMANDS = "exograsp/hand/commands"
 PASSIVITY = "exograsp/teleop/passivity"
+ENERGY_EXO = "exograsp/teleop/energy/exo"
+ENERGY_HAND = "exograsp/teleop/energy/hand"
 RENDERING = "exograsp/teleop/rendering"
 FEEDBACK = "exograsp/teleop/feedback"
 STATUS = "exograsp/teleop/status"
@@ -48,6 +52,8 @@ STATE_RATE_HZ = 200.0
 #: node runs at up to ``TELEOP_MAX_RATE_HZ``.
 COMMAND_RATE_HZ = 100.0
 TELEOP_MAX_RATE_HZ = 1000.0
+#: The two-port's energy exchange (each side's cumulative energies, with the state samples).
+ENERGY_RATE_HZ = STATE_RATE_HZ
 #: Monitoring topics of the teleop loop (FEEDBACK, RENDERING; PASSIVITY by default).
 MONITOR_RATE_HZ = 100.0
 
@@ -101,6 +107,16 @@ _SPECS = (
               "passivity observer/controller per actuator port",
               uhex.ACTUATOR_FULL_NAMES, {"position": "J (observed energy)", "velocity": "rad/s (port velocity)",
                                          "effort": "N m s/rad (injected damping)"}, **_MONITOR),
+    TopicSpec(ENERGY_EXO, JOINT_STATE, ENERGY_RATE_HZ,
+              "two-port channel, exo side, one port per finger (named by its actuator): cumulative energies "
+              "at the actuators; the hand node's budget",
+              uhex.ACTUATOR_FULL_NAMES, {"position": "J (E_in handed to the channel)", "velocity": "J (E_out)",
+                                         "effort": "J (budget W)"}, **_LOOP_STATE),
+    TopicSpec(ENERGY_HAND, JOINT_STATE, ENERGY_RATE_HZ,
+              "two-port channel, hand side, one port per finger (its SVH channels): cumulative energies at the "
+              "channels in the hand's own units; the exo node's budget after the power scaling",
+              uhex.ACTUATOR_FULL_NAMES, {"position": "J (E_in handed to the channel)", "velocity": "J (E_out)",
+                                         "effort": "J (budget W)"}, **_LOOP_STATE),
     TopicSpec(RENDERING, JOINT_STATE, MONITOR_RATE_HZ,
               "torque rendering: null-space residual and actuator command per port",
               uhex.ACTUATOR_FULL_NAMES, {"position": "N m (rendering error)", "velocity": "-",

@@ -140,6 +140,7 @@ class ExoNode(DeviceNode):
     def close(self) -> None:
         self.inbox.close()
         self.safety.close()
+        getattr(self.port_controller, "close", lambda: None)()
         try:  # leave the operator's hand free
             if self.driver.state is DriverState.READY:
                 self.driver.write(ExoCommand(motor_torque_nm=np.zeros(uhex.N_ACTUATORS), stamp_s=self.clock.now_s()))

@@ -6,10 +6,12 @@ Each cycle (``rate_hz``, 1 kHz by default)::
     every rate_hz/publish_hz cycles: publish HAND_CHANNEL_STATES, HAND_JOINT_STATES
                                      (and OBJECT_POSE, WRIST_POSE for a simulated scene)
     apply queued e-stop messages (exograsp/safety/estop); watch speeds, currents, torques (HandLimits)
+    channel_port.observe(state)          (two-port passivity only: book the step, send the energy)
     if the e-stop is latched: hold the position the hand had when it latched (written once),
                               commands are ignored until an explicit reset
-    elif a new valid HAND_COMMANDS arrived within command_timeout_s:
-        driver.write(targets clipped to the ranges, teleop.safety.HandGuard)
+    elif a new valid HAND_COMMANDS arrived within command_timeout_s (or the two-port's
+         shortened target is still catching up with the newest):
+        driver.write(targets (two-port: channel_port.target), clipped to the ranges, teleop.safety.HandGuard)
     else: nothing is written, the hand holds the last target it was given
     driver.advance(period_s)            (simulated devices only)
 
@@ -62,11 +64,13 @@ class HandNode(DeviceNode):
     name = "hand"
 
     def __init__(self, driver: HandDriver, bus: Bus, clock: Clock, config: HandNodeConfig | None = None,
-                 limits: HandLimits | None = None) -> None:
+                 limits: HandLimits | None = None, channel_port=None) -> None:
         super().__init__(driver, bus, clock, config or HandNodeConfig())
         self.guard = HandGuard(limits)
         self.safety = SafetyLink(bus, self.guard.estop, clock, logging.getLogger("teleop.hand_node.safety"))
         self._frozen = False
+        #: the hand side of the two-port passivity controller (``teleop.nodes.channel_ports``)
+        self.channel_port = channel_port
         self.channels = JointStatePublisher(bus, topics.HAND_CHANNEL_STATES, svh.CHANNEL_FULL_NAMES)
         self.joints = JointStatePublisher(bus, topics.HAND_JOINT_STATES, svh.JOINT_FULL_NAMES)
         self.inbox = JointCommandInbox(bus, topics.HAND_COMMANDS, svh.CHANNEL_FULL_NAMES, "position", clock,
@@ -81,6 +85,9 @@ class HandNode(DeviceNode):
         self.safety.poll()
         self.safety.publish(self.guard.check(state.channel_velocity_rad_s, state.channel_current_a,
                                              state.channel_torque_nm, now_s))
+        port = self.channel_port
+        if port is not None:
+            port.observe(state, now_s)
         if self.guard.estop.latched:
             if not self._frozen:  # hold where the hand is now; ignore commands until a reset
                 self._write(self.guard.freeze(state.channel_position_rad), now_s)
@@ -92,7 +99,9 @@ class HandNode(DeviceNode):
             self.stale_cycles += 1  # hold: the hand keeps the last target it was given
             return
         target, _, seq = self.inbox.latest
-        if seq != self._applied_seq:
+        if seq != self._applied_seq or (port is not None and port.catching_up):
+            if port is not None:
+                target = port.target(target)
             safe, events = self.guard.target(target, state.channel_position_rad, now_s)
             self.safety.publish(events)
             self.clipped += int(np.any(safe != target))
@@ -103,6 +112,8 @@ class HandNode(DeviceNode):
     def _write(self, target_rad, now_s: float) -> None:
         applied = self.driver.write(HandCommand(channel_target_rad=target_rad, stamp_s=now_s))
         self.last_target_rad = applied.values
+        if self.channel_port is not None:
+            self.channel_port.written(applied.values)
 
     def _publish(self, s) -> None:
         t = s.stamp_s
@@ -149,4 +160,6 @@ class HandNode(DeviceNode):
     def close(self) -> None:
         self.inbox.close()
         self.safety.close()
+        if self.channel_port is not None:
+            self.channel_port.close()
         self.driver.disconnect()

@@ -44,11 +44,14 @@ class PassivityPort:
 
     def filter(self, motor_position_rad, torque_nm, dt_s: float) -> np.ndarray:
         tau_nm = self.controller.filter(motor_position_rad, torque_nm, dt_s)
+        self._note_control()
+        self._after_cycle()
+        return tau_nm
+
+    def _note_control(self) -> None:
         c = self.controller
         np.maximum(self.max_alpha, c.alpha, out=self.max_alpha)
         self.reduced_steps += c.reduced
-        self._after_cycle()
-        return tau_nm
 
     def observe(self, motor_position_rad, dt_s: float) -> None:
         self.controller.observe(motor_position_rad, dt_s)
