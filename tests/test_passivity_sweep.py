@@ -3,7 +3,7 @@
 Plant inertia and wall stiffness each 0.25x-4x the configured values (``tests.passivity_plant``),
 round-trip delays 0-100 ms, packet loss 0-20 %, 3 s each, plant at 10x the 1 kHz controller
 rate. Run ``.venv/bin/python tests/test_passivity_sweep.py`` to print the table of
-``docs/teleop.md`` (about 15 s)."""
+``docs/teleop.md`` (about 1 min on a loaded machine)."""
 
 from __future__ import annotations
 
@@ -19,11 +19,13 @@ DELAYS_MS = np.array([0.0, 10.0, 30.0, 60.0, 100.0])
 LOSSES = np.array([0.0, 0.1, 0.2])
 I_S, K_S, D_MS, LOSS = (a.ravel() for a in np.meshgrid(SCALES, SCALES, DELAYS_MS, LOSSES, indexing="ij"))
 GRID = dict(inertia_kg_m2=INERTIA_KG_M2 * I_S, k_wall_nm_rad=K_WALL_NM_RAD * K_S, gain=GAIN, delay_ms=D_MS, loss=LOSS)
-#: transparency on ports of 0.5x-4x the inertia: how far past the wall the finger ends (the
-#: operator aims 0.2 rad past it) and the fraction of the uncontrolled mean torque it still
-#: gets, on the undelayed walls and on the delayed stiff walls (the 0.25x ports: see docs)
+#: transparency on every port: how far past the wall the finger ends (the operator aims 0.2 rad
+#: past it) and the fraction of the uncontrolled mean torque it still gets, on the undelayed
+#: walls and on the delayed stiff walls, for the one-port and the two-port
 UNDELAYED_WITHIN_RAD, UNDELAYED_FRACTION = 0.02, 0.85
-DELAYED_WITHIN_RAD, DELAYED_FRACTION = 0.07, 0.35
+DELAYED_WITHIN_RAD, DELAYED_FRACTION = 0.09, 0.3
+TWO_PORT_UNDELAYED_WITHIN_RAD, TWO_PORT_UNDELAYED_FRACTION = 0.035, 0.8
+TWO_PORT_DELAYED_WITHIN_RAD, TWO_PORT_DELAYED_FRACTION = 0.13, 0.2
 
 _RUNS: dict = {}
 
@@ -60,6 +62,24 @@ def test_true_port_energy_stays_above_minus_1mj_over_the_whole_sweep(name):
     assert e_min.min() >= -1e-3, (e_min.min(), np.argmin(e_min))
 
 
+def channel_energy_j(trace) -> np.ndarray:
+    """The channel's true energy (N, P) [J, exo units]: what the exo port absorbed (integrated at
+    10 kHz) less what the wall holds, ``gain * F^2 / (2 k)`` (the hand sits at its target)."""
+    k = K_WALL_NM_RAD * K_S
+    return trace.e_true_j - GAIN * trace.f_wall_nm**2 / (2.0 * k)
+
+
+def test_the_two_port_channel_is_passive_by_the_true_energies_over_a_delayed_lossy_link():
+    """Not the observer's formula: the exo port's energy integrated at 10 kHz and the spring's
+    own potential energy. The channel (delay, loss, both PCs) never gives out more than it got,
+    on every case of the sweep; without the controller it does on the stiff delayed walls."""
+    two, off = run("two-port"), run("off")
+    assert channel_energy_j(two).min() >= -1e-3, channel_energy_j(two).min()
+    assert np.all(channel_energy_j(off).min(axis=0)[(K_S >= 1.0) & (D_MS >= 10.0)] < -0.1)
+    # the exo side's observer books exactly the energy of the plant up to the sample before
+    np.testing.assert_allclose(two.e_obs_j[1:], two.e_true_j[:-1], rtol=0, atol=1e-9)
+
+
 def test_uncontrolled_stiff_delayed_walls_diverge():
     off = run("off")
     stiff_delayed = (K_S >= 1.0) & (D_MS >= 10.0)
@@ -67,23 +87,27 @@ def test_uncontrolled_stiff_delayed_walls_diverge():
     assert np.all(np.ptp(off.q_rad[-500:], axis=0)[stiff_delayed] > 0.05)  # and keeps bouncing
 
 
-UNDELAYED = (D_MS == 0.0) & (I_S >= 0.5)
-STIFF_DELAYED = (K_S >= 1.0) & (D_MS >= 10.0) & (I_S >= 0.5)
+UNDELAYED = D_MS == 0.0
+STIFF_DELAYED = (K_S >= 1.0) & (D_MS >= 10.0)
 
 
-def test_the_operator_still_feels_the_walls():
-    past, frac = felt(run("one-port"), run("off"))
-    assert np.all(past[UNDELAYED] < UNDELAYED_WITHIN_RAD), past[UNDELAYED].max()
-    assert np.all(frac[UNDELAYED] >= UNDELAYED_FRACTION), frac[UNDELAYED].min()
-    assert np.all(past[STIFF_DELAYED] < DELAYED_WITHIN_RAD), past[STIFF_DELAYED].max()
-    assert np.all(frac[STIFF_DELAYED] >= DELAYED_FRACTION), frac[STIFF_DELAYED].min()
+@pytest.mark.parametrize("name, undelayed, delayed", [
+    ("one-port", (UNDELAYED_WITHIN_RAD, UNDELAYED_FRACTION), (DELAYED_WITHIN_RAD, DELAYED_FRACTION)),
+    ("two-port", (TWO_PORT_UNDELAYED_WITHIN_RAD, TWO_PORT_UNDELAYED_FRACTION),
+     (TWO_PORT_DELAYED_WITHIN_RAD, TWO_PORT_DELAYED_FRACTION))])
+def test_the_operator_still_feels_the_walls(name, undelayed, delayed):
+    past, frac = felt(run(name), run("off"))
+    for cases, (within, fraction) in ((UNDELAYED, undelayed), (STIFF_DELAYED, delayed)):
+        assert np.all(past[cases] < within), past[cases].max()
+        assert np.all(frac[cases] >= fraction), frac[cases].min()
 
 
 def test_a_zero_torque_controller_fails_the_transparency_test():
     past, frac = felt(run("zero"), run("off"))
     assert run("zero").e_true_j.min() == 0.0  # perfectly passive ...
-    for cases, within, fraction in ((UNDELAYED, UNDELAYED_WITHIN_RAD, UNDELAYED_FRACTION),
-                                    (STIFF_DELAYED, DELAYED_WITHIN_RAD, DELAYED_FRACTION)):
+    loosest = (max(UNDELAYED_WITHIN_RAD, TWO_PORT_UNDELAYED_WITHIN_RAD), min(UNDELAYED_FRACTION, TWO_PORT_UNDELAYED_FRACTION),
+               max(DELAYED_WITHIN_RAD, TWO_PORT_DELAYED_WITHIN_RAD), min(DELAYED_FRACTION, TWO_PORT_DELAYED_FRACTION))
+    for cases, within, fraction in ((UNDELAYED, *loosest[:2]), (STIFF_DELAYED, *loosest[2:])):
         assert not np.any(past[cases] < within)  # ... and no wall is felt
         assert not np.any(frac[cases] >= fraction)
 
@@ -100,15 +124,18 @@ def table() -> str:
             cells = [f"{d:.0f} ms", f"{loss:.0%}", f"{off.e_true_j.min(axis=0)[m].min():.2f}"]
             cells += [f"{run(n).e_true_j.min(axis=0)[m].min() * 1e3:+.4f}" for n in names]
             rows.append("| " + " | ".join(cells) + " |")
-    rows += ["", "| inertia | " + " | ".join(f"{d:.0f} ms" for d in DELAYS_MS) + " |", "|---" * (1 + DELAYS_MS.size) + "|"]
-    past, frac = felt(run("one-port"), off)
-    for i in SCALES:
-        cells = [f"{i}x"]
-        for d in DELAYS_MS:
-            m = (I_S == i) & (D_MS == d)
-            cells.append(f"{past[m].max():.3f} rad, {frac[m].min():.2f}")
-        rows.append("| " + " | ".join(cells) + " |")
-    return "\n".join(rows)
+    rows += ["", "| controller | inertia | " + " | ".join(f"{d:.0f} ms" for d in DELAYS_MS) + " |",
+             "|---|---" + "|---" * DELAYS_MS.size + "|"]
+    for name in ("one-port", "two-port"):
+        past, frac = felt(run(name), off)
+        for i in SCALES:
+            cells = [name, f"{i}x"]
+            for d in DELAYS_MS:
+                m = (I_S == i) & (D_MS == d) & ((K_S >= 1.0) | (d == 0.0))
+                cells.append(f"{past[m].max():.3f} rad, {frac[m].min():.2f}")
+            rows.append("| " + " | ".join(cells) + " |")
+    chan = channel_energy_j(run("two-port")).min()
+    return "\n".join(rows) + f"\n\nlowest true channel energy of the two-port: {chan * 1e3:+.4f} mJ"
 
 
 if __name__ == "__main__":

@@ -64,6 +64,10 @@ class LinkEmulator:
         self._queue: deque = deque()
         self.sent = self.lost = 0
 
+    @property
+    def in_flight(self) -> int:
+        return len(self._queue)
+
     def send(self, now_s: float, item) -> None:
         self.sent += 1
         if self.loss > 0 and self._rng.random() < self.loss:
