@@ -198,4 +198,6 @@ def _extra_summary(name: str, built) -> dict:
            "rejected": dict(node.inbox.rejects.counts)}
     if built.port is not None:
         out["passivity"] = built.port.summary()
+    if getattr(node, "channel_port", None) is not None:  # the hand side of the two-port
+        out["two_port"] = node.channel_port.summary()
     return out

@@ -4,11 +4,16 @@
 from __future__ import annotations
 
 import argparse
+import io
 
 import numpy as np
 import pytest
 
 from exograsp.lockstep import LockstepSession
+from exograsp.session import RealtimeSession
+from exograsp.sim_scenario import virtual_calibration
+from recordings.reader import Recording
+from recordings.recorder import new_session_id
 from exograsp.session_cli import register, spec_from_args
 from exograsp.spec_io import load_spec
 from teleop.bus import codec, topics
@@ -70,3 +75,29 @@ def test_the_two_port_exchanges_energy_over_the_delayed_lossy_link_and_keeps_the
     channel_j = m.energy_in_j - m.energy_out_j + exo.scale * (h._energy_in_j - h.energy_out_j)
     assert channel_j.min() >= -1e-3, channel_j
     assert np.abs(result.trace["tau_applied_nm"]).max() > 0.05  # and the feedback was on
+
+
+@pytest.mark.slow
+def test_a_realtime_two_port_session_exchanges_energy_through_the_delayed_lossy_link(tmp_path):
+    """The same options in a real-time session (one process per node, loopback Zenoh): the
+    recording holds both energy streams, the hand's 60 ms behind its stamps and a fifth lost;
+    every exo port stays above -1 mJ and the hand's budget is kept (measured: -0.0008 mJ)."""
+    spec = load_spec(values={"operator.calibration_dir": str(tmp_path / "calibration"), "scenario.object.name": "glass",
+                             "session.duration_s": 4.0, "teleop.feedback_gain": 3.0, "teleop.passivity.two_port": True,
+                             "teleop.feedback_delay_s": 0.06, "teleop.feedback_loss": 0.2})
+    result = RealtimeSession(spec, out_dir=tmp_path, session_id=new_session_id(), status_stream=io.StringIO(),
+                             calibrate=virtual_calibration).run()
+    assert not result.died, result.died
+    exo, hand = result.summaries["exo"]["passivity"], result.summaries["hand"]["two_port"]
+    assert min(exo["min_energy_mj"]) >= -1.0, exo
+    assert min(hand["budget_mj"]) >= -1e-6 and 0.15 < hand["link"]["lost"] / hand["link"]["sent"] < 0.25
+    assert exo["two_port"]["received"] > 0 and hand["received"] > 0
+    with Recording(result.recording) as rec:
+        from_exo, from_hand = rec.joint_states(topics.ENERGY_EXO), rec.joint_states(topics.ENERGY_HAND)
+    assert from_exo.stamp_s.size > 0.8 * 200 * 4.0 and from_hand.stamp_s.size > 0.6 * 200 * 4.0
+    # the recorder's receive time minus the sender's stamp (one monotonic clock): the hand's
+    # never arrives sooner than the injected 60 ms, the exo's undelayed one does (the
+    # recorder itself lags by up to ~1 s on a loaded machine, so only the minimum says this)
+    assert (from_hand.log_time_ns * 1e-9 - from_hand.stamp_s).min() >= 0.06
+    assert (from_exo.log_time_ns * 1e-9 - from_exo.stamp_s).min() < 0.02
+    assert from_hand.position.max() > 0 or from_hand.velocity.max() > 1e-3  # energy really flowed
