@@ -8,6 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from exograsp.build import build_nodes
+from exograsp.spec import SpecError
+from exograsp.spec_io import load_spec
 from hardware import svh, uhex
 from hardware.clock import SimClock
 from teleop.bus import LocalBus, codec, topics
@@ -107,3 +110,10 @@ def test_both_sides_exchange_their_energy_on_the_bus_and_spend_only_what_came():
     assert exo.master.remote_in_j.tolist() == [0.0] * 5
     hand.close()
     exo.close()
+
+
+def test_a_two_port_without_feedback_gain_is_refused_when_the_nodes_are_built(tmp_path):
+    spec = load_spec(values={"operator.calibration_dir": str(tmp_path), "teleop.passivity.two_port": True,
+                             "teleop.feedback_gain": 0.0})
+    with pytest.raises(SpecError, match="teleop.passivity.two_port: .*power scaling"):
+        build_nodes(spec, LocalBus(), SimClock(), only=("hand",))

@@ -11,11 +11,11 @@ import pytest
 
 from exograsp.lockstep import LockstepSession
 from exograsp.session import RealtimeSession
+from exograsp.session_cli import register, spec_from_args
 from exograsp.sim_scenario import virtual_calibration
+from exograsp.spec_io import load_spec
 from recordings.reader import Recording
 from recordings.recorder import new_session_id
-from exograsp.session_cli import register, spec_from_args
-from exograsp.spec_io import load_spec
 from teleop.bus import codec, topics
 from teleop.nodes.channel_ports import ExoChannelPort, HandChannelPort
 
@@ -37,9 +37,11 @@ def test_delay_and_packet_loss_options_reach_the_spec(tmp_path):
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())
     args = parser.parse_args(["session", "--sim", "--out", str(tmp_path), "--feedback-delay-ms", "40",
-                              "--packet-loss", "0.1"])
+                              "--packet-loss", "0.1", "--two-port"])
     spec = spec_from_args(args)
     assert spec.teleop.feedback_delay_s == pytest.approx(0.04) and spec.teleop.feedback_loss == 0.1
+    assert spec.teleop.passivity.two_port
+    assert not spec_from_args(parser.parse_args(["session", "--sim", "--out", str(tmp_path)])).teleop.passivity.two_port
 
 
 @pytest.mark.slow
