@@ -14,8 +14,13 @@ the other side with every packet, and keeps what it outputs below what the other
 
 The received ``E_in`` is a monotone, cumulative number, so a late or lost packet only makes
 the budget smaller (a newer packet carries all of it): delay and loss are covered without
-knowing them. ``K`` is input energy a side keeps to repair its own deficit (the rest goes to
-the other side), so ``E_out_m + E_out_s <= E_in_m + E_in_s``: the channel is passive.
+knowing them. ``K`` is input energy a side keeps for itself, up to its reserve (the rest goes
+to the other side), so ``E_out_m + E_out_s <= E_in_m + E_in_s``: the channel is passive. The
+exo keeps ``MASTER_RESERVE_J`` (30 uJ): its one-step prediction is cautious until the port is
+identified, and with no reserve it refused the first resisting torque at a contact, so the
+operator did no work against it, the hand got no budget and the finger went through the wall.
+With ``port_floor`` the exo also never spends more than its own one-port budget (a remote side
+whose energy is wrong can then only make it more cautious).
 Energies of the hand are in its own units, scaled by the channel's power scaling (the
 force-reflection gain) where they are compared with the exo's.
 
@@ -24,7 +29,10 @@ budget. The hand side is the position-type PC: a target step ``dq`` that would p
 than ``W_s`` into the environment, ``F dq > W_s``, is shortened to ``W_s / F`` (the hand
 stays where it is without budget and catches up when energy arrives: the known position
 drift of TDPA, bounded by the operator's motion). Its observer books the trapezoid
-``(F(n-1) + F(n)) / 2 (q(n) - q(n-1))``, exact for a spring.
+``(F(n-1) + F(n)) / 2 (q(n) - q(n-1))``, exact for a spring at the target, or with
+``held_force`` ``F(n-1) (q(n) - q(n-1))``, exact for a stepwise target handed to a device's own
+position loop; several coordinates may form one port (``groups``: the SVH channels of a finger).
+On the nodes: ``teleop.nodes.channel_ports``.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""The passivity layer in a lockstep session over a delayed, lossy force path (the
-``--feedback-delay-ms`` / ``--packet-loss`` options): glass, 3x the reflection gains."""
+"""The passivity layer in lockstep and real-time sessions over a delayed, lossy link (the
+``--feedback-delay-ms`` / ``--packet-loss`` options), one-port and two-port (``--two-port``):
+glass, 3x the reflection gains."""
 
 from __future__ import annotations
 
