@@ -195,12 +195,16 @@ class PortResponse:
     ``theta`` starts at the mass model of ``kappa0``. ``kappa = 2 theta[2]``, the response
     to this step's torque (``1 / M``), is never below ``kappa_floor = 1 / port_mass`` (a
     configured mass can only make it more cautious) nor ``KAPPA_MIN``, and may fall only
-    slowly (``KAPPA_DECAY``): a poor fit while the port chatters may not make it look heavy."""
+    slowly (``KAPPA_DECAY``): a poor fit while the port chatters may not make it look heavy.
+    The covariance's trace is bounded by its initial one: without it a port at rest (no
+    excitation) winds it up by ``1 / lam`` per step, 1e19 after 14 s, and the next motion
+    throws ``theta`` to nonsense (measured: -5.8 mJ on a delayed wall held for 13 s)."""
 
     def __init__(self, n_ports: int, kappa_floor, kappa0: float, lam: float = 0.99) -> None:
         self.kappa_floor, self.lam = np.broadcast_to(np.asarray(kappa_floor, dtype=float), (n_ports,)), lam
         self.theta = np.tile([2.0, -1.0, 0.5 * kappa0, 0.0, -0.5 * kappa0], (n_ports, 1))
         self.p = np.tile(np.diag([1e-2, 1e-2, 1e2 * kappa0, 1e2 * kappa0, 1e2 * kappa0]), (n_ports, 1, 1))
+        self.p_trace_max = np.trace(self.p, axis1=1, axis2=2)  # the covariance never grows past its start
         self.phi = np.zeros((n_ports, 5))  # the regressor of the step being taken (tau(n) filled in later)
         self.kappa = np.maximum(np.full(n_ports, kappa0), self.kappa_floor)
 
@@ -212,6 +216,10 @@ class PortResponse:
         gain = pphi / (self.lam + np.einsum("ni,ni->n", phi, pphi))[:, None]
         self.theta = self.theta + gain * (v - np.einsum("ni,ni->n", phi, self.theta))[:, None]
         self.p = (self.p - gain[:, :, None] * pphi[:, None, :]) / self.lam
+        trace = np.trace(self.p, axis1=1, axis2=2)
+        wound = trace > self.p_trace_max  # no excitation (a port at rest): forgetting would blow P up
+        if wound.any():
+            self.p[wound] *= (self.p_trace_max[wound] / trace[wound])[:, None, None]
         relaxed = np.maximum(2.0 * self.theta[:, 2], self.kappa * KAPPA_DECAY)
         self.kappa = np.maximum(np.maximum(relaxed, KAPPA_MIN), self.kappa_floor)
         self.phi = np.stack([v, phi[:, 0], np.zeros_like(v), tau_held, phi[:, 3]], axis=1)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from teleop.passivity import PassivityConfig, PassivityController
+from teleop.passivity import PassivityConfig, PassivityController, PortResponse
 from teleop.passivity_twoport import TwoPortChannel
 from tests.passivity_plant import DT_S, GAIN, INERTIA_KG_M2, K_WALL_NM_RAD, Q_WALL_RAD, ZeroTorque, simulate
 
@@ -110,6 +110,38 @@ def test_a_zero_torque_controller_fails_the_transparency_test():
     for cases, within, fraction in ((UNDELAYED, *loosest[:2]), (STIFF_DELAYED, *loosest[2:])):
         assert not np.any(past[cases] < within)  # ... and no wall is felt
         assert not np.any(frac[cases] >= fraction)
+
+
+def test_a_port_at_rest_does_not_wind_up_its_identification():
+    """A port held still for 20 s (no excitation): the RLS covariance stays at its initial
+    trace (with forgetting 0.99 it would grow 1e87-fold), and the first motion after it
+    leaves the fit sane."""
+    r = PortResponse(1, kappa_floor=0.0, kappa0=200.0)
+    trace0 = np.trace(r.p[0])
+    for _ in range(20000):
+        r.update(np.zeros(1), np.full(1, -0.06))
+    assert np.trace(r.p[0]) <= trace0 * (1 + 1e-12)
+    r.update(np.array([0.3]), np.array([-0.1]))
+    assert np.all(np.abs(r.theta) < 1e3), r.theta
+
+
+@pytest.mark.slow
+def test_walls_held_for_20s_stay_passive_and_felt():
+    """Long runs (20 s; the 100 ms, 20 % loss walls, stiffness >= 1x, every inertia): before the
+    covariance bound the 1x port on the 4x wall delivered -5.8 mJ at 13.9 s and let the finger
+    through; now both controllers stay above -1 mJ and the finger stays near where it was at 3 s."""
+    one = PassivityController(DT_S, 1, PassivityConfig())
+    assert simulate(one, INERTIA_KG_M2, 4 * K_WALL_NM_RAD, GAIN, 100.0, 0.2, t_s=16.0).e_true_j.min() >= -1e-3
+    i_s, k_s = (a.ravel() for a in np.meshgrid(SCALES[::2], [1.0, 4.0], indexing="ij"))
+    grid = dict(inertia_kg_m2=INERTIA_KG_M2 * i_s, k_wall_nm_rad=K_WALL_NM_RAD * k_s, gain=GAIN, delay_ms=100.0,
+                loss=0.2, t_s=20.0)
+    # the one-port creeps (at most 0.03 rad in 17 s, measured: its budget is ~0, so force
+    # reduction holds a little less than the operator pushes); the two-port does not (< 1 mrad)
+    for tr, creep_rad in ((simulate(PassivityController(DT_S, i_s.size, PassivityConfig()), **grid), 0.04),
+                          (simulate(None, twoport=TwoPortChannel(DT_S, i_s.size, PassivityConfig()), **grid), 0.005)):
+        assert tr.e_true_j.min() >= -1e-3, tr.e_true_j.min()
+        at_3s, at_20s = (tr.q_rad[t - 500:t].mean(axis=0) - Q_WALL_RAD for t in (3000, 20000))
+        assert np.all(at_20s < 0.15) and np.all(at_20s - at_3s < creep_rad), (at_3s, at_20s)
 
 
 def table() -> str:
