@@ -21,7 +21,6 @@ from exograsp.paths import calibration_path
 from exograsp.spec_io import driver_options_class, spec_to_dict
 from hardware import uhex
 from hardware.uhex_kinematics import UHexKinematics
-from teleop.bus import topics
 from sim_backend.errors import SimError
 from sim_backend.objects import make_object
 from teleop.calibration import Calibration
@@ -154,7 +153,7 @@ def _build_exo(spec: SessionSpec, bus, clock, built: Built, scene=None) -> None:
     driver = _driver("exo", spec, clock, **extra)
     every = every_n_cycles(e.rate_hz, p.publish_hz, "teleop.passivity.publish_hz")
     if p.two_port:
-        energy_every = every_n_cycles(e.rate_hz, topics.ENERGY_RATE_HZ, "the two-port's energy rate")
+        energy_every = every_n_cycles(e.rate_hz, e.publish_hz, "exo.publish_hz")  # with the state samples
         master = MasterPort(1.0 / e.rate_hz, uhex.N_ACTUATORS, p.law_config())
         built.port = ExoChannelPort(master, _power_scale(spec), bus, clock, every, energy_every)
     else:
@@ -209,7 +208,7 @@ def _hand_channel_port(spec: SessionSpec, bus, clock) -> HandChannelPort | None:
     if not t.passivity.two_port:
         return None
     link = LinkEmulator(t.feedback_delay_s, t.feedback_loss, t.feedback_loss_seed + 1)
-    every = every_n_cycles(spec.hand.rate_hz, topics.ENERGY_RATE_HZ, "the two-port's energy rate")
+    every = every_n_cycles(spec.hand.rate_hz, spec.hand.publish_hz, "hand.publish_hz")  # with the state samples
     return HandChannelPort.for_hand(_power_scale(spec), t.force_reflection, bus, clock, t.passivity.enabled, every,
                                     link)
 

@@ -179,6 +179,9 @@ S_RISE = 0.25
 KAPPA_MIN = 1e-3
 #: how fast the identified response may fall per step (a time constant of 100 steps)
 KAPPA_DECAY = 0.99
+#: how far the identification's covariance may grow past its start (its trace); a port at rest
+#: would wind it up by 1 / lam per step without bound
+P_TRACE_GROWTH = 100.0
 #: the deficit damper's cap as a fraction of the identified port mass M = 1 / kappa
 DAMPING_CAP_OF_M = 0.5
 
@@ -204,7 +207,7 @@ class PortResponse:
         self.kappa_floor, self.lam = np.broadcast_to(np.asarray(kappa_floor, dtype=float), (n_ports,)), lam
         self.theta = np.tile([2.0, -1.0, 0.5 * kappa0, 0.0, -0.5 * kappa0], (n_ports, 1))
         self.p = np.tile(np.diag([1e-2, 1e-2, 1e2 * kappa0, 1e2 * kappa0, 1e2 * kappa0]), (n_ports, 1, 1))
-        self.p_trace_max = np.trace(self.p, axis1=1, axis2=2)  # the covariance never grows past its start
+        self.p_trace_max = P_TRACE_GROWTH * np.trace(self.p, axis1=1, axis2=2)
         self.phi = np.zeros((n_ports, 5))  # the regressor of the step being taken (tau(n) filled in later)
         self.kappa = np.maximum(np.full(n_ports, kappa0), self.kappa_floor)
 

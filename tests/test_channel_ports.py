@@ -8,9 +8,6 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from exograsp.build import build_nodes
-from exograsp.spec import SpecError
-from exograsp.spec_io import load_spec
 from hardware import svh, uhex
 from hardware.clock import SimClock
 from teleop.bus import LocalBus, codec, topics
@@ -62,10 +59,18 @@ def test_a_finger_is_shortened_as_one_port_and_held_force_books_exactly():
         SlavePort(2, groups=[0, 2])
 
 
-def test_power_scale_is_the_reflection_gain_and_must_be_positive():
+def test_power_scale_is_the_reflection_gain_and_a_finger_without_gain_is_not_limited_at_the_hand():
     np.testing.assert_allclose(power_scale((0.3,) * 5, 3.0), 0.9)
     with pytest.raises(TeleopConfigError, match="power scaling"):
-        power_scale((0.3,) * 5, 0.0)
+        power_scale((0.3,) * 4 + (-0.1,), 1.0)
+    bus, clock = LocalBus(), SimClock()
+    hand = HandChannelPort.for_hand(power_scale((0.0,) + (0.3,) * 4), None, bus, clock)
+    current = np.full(svh.N_CHANNELS, 1.0)  # every channel presses, and no exo energy came
+    hand.written(np.zeros(svh.N_CHANNELS))
+    hand.observe(_HandState(current), 0.0)
+    target = hand.target(np.full(svh.N_CHANNELS, 0.05))
+    assert np.all(target[:2] == 0.05) and np.all(target[2:] == 0.0)  # the thumb (gain 0) free, the rest held
+    hand.close()
 
 
 @dataclass
@@ -111,9 +116,3 @@ def test_both_sides_exchange_their_energy_on_the_bus_and_spend_only_what_came():
     hand.close()
     exo.close()
 
-
-def test_a_two_port_without_feedback_gain_is_refused_when_the_nodes_are_built(tmp_path):
-    spec = load_spec(values={"operator.calibration_dir": str(tmp_path), "teleop.passivity.two_port": True,
-                             "teleop.feedback_gain": 0.0})
-    with pytest.raises(SpecError, match="teleop.passivity.two_port: .*power scaling"):
-        build_nodes(spec, LocalBus(), SimClock(), only=("hand",))

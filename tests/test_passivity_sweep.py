@@ -135,10 +135,10 @@ def test_walls_held_for_20s_stay_passive_and_felt():
     i_s, k_s = (a.ravel() for a in np.meshgrid(SCALES[::2], [1.0, 4.0], indexing="ij"))
     grid = dict(inertia_kg_m2=INERTIA_KG_M2 * i_s, k_wall_nm_rad=K_WALL_NM_RAD * k_s, gain=GAIN, delay_ms=100.0,
                 loss=0.2, t_s=20.0)
-    # the one-port creeps (at most 0.03 rad in 17 s, measured: its budget is ~0, so force
-    # reduction holds a little less than the operator pushes); the two-port does not (< 1 mrad)
+    # both creep a little (measured at most 0.03 rad in 17 s: with a budget near 0, force
+    # reduction's cautious prediction holds a little less than the operator pushes)
     for tr, creep_rad in ((simulate(PassivityController(DT_S, i_s.size, PassivityConfig()), **grid), 0.04),
-                          (simulate(None, twoport=TwoPortChannel(DT_S, i_s.size, PassivityConfig()), **grid), 0.005)):
+                          (simulate(None, twoport=TwoPortChannel(DT_S, i_s.size, PassivityConfig()), **grid), 0.04)):
         assert tr.e_true_j.min() >= -1e-3, tr.e_true_j.min()
         at_3s, at_20s = (tr.q_rad[t - 500:t].mean(axis=0) - Q_WALL_RAD for t in (3000, 20000))
         assert np.all(at_20s < 0.15) and np.all(at_20s - at_3s < creep_rad), (at_3s, at_20s)

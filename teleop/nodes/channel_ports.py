@@ -43,11 +43,13 @@ ENERGY_TIMEOUT_S = 0.1
 
 
 def power_scale(gain, feedback_gain: float = 1.0) -> np.ndarray:
-    """``g`` per finger (5,): exo energy per hand energy (reflection gains times ``feedback_gain``)."""
+    """``g`` per finger (5,): exo energy per hand energy (reflection gains times
+    ``feedback_gain``). A finger with ``g = 0`` reflects nothing: its exo side gets no budget
+    (it has no torque to spend it on) and its hand side is not limited."""
     g = np.asarray(gain, dtype=float).reshape(-1) * float(feedback_gain)
-    if g.shape != (uhex.N_ACTUATORS,) or not np.all(g > 0) or not np.all(np.isfinite(g)):
+    if g.shape != (uhex.N_ACTUATORS,) or not np.all(g >= 0) or not np.all(np.isfinite(g)):
         raise TeleopConfigError(f"two-port: the reflection gains times feedback_gain must be {uhex.N_ACTUATORS} "
-                                f"finite values > 0 (the channel's power scaling), got {g.tolist()}")
+                                f"finite values >= 0 (the channel's power scaling), got {g.tolist()}")
     return g
 
 
@@ -192,7 +194,8 @@ class HandChannelPort:
 
     def target(self, q_cmd) -> np.ndarray:
         latest = self.inbox.latest
-        remote = np.zeros(uhex.N_ACTUATORS) if latest is None else latest[0] / self.scale
+        e_exo = np.zeros(uhex.N_ACTUATORS) if latest is None else latest[0]
+        remote = np.divide(e_exo, self.scale, out=np.full(uhex.N_ACTUATORS, np.inf), where=self.scale > 0)
         out = self.slave.position(q_cmd, self.slave.force, remote)
         self.limited_steps += self.slave.limited
         return out
