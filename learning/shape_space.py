@@ -31,7 +31,7 @@ import json
 import warnings
 import zipfile
 import zlib
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -209,6 +209,22 @@ class ShapeSpace:
     def explained_variance_(self) -> np.ndarray:
         self._require_fitted()
         return self.pca_.explained_variance_
+
+    def with_latent_dim(self, k: int) -> "ShapeSpace":
+        """A copy that keeps the first ``k`` principal components (PCA's subspaces are nested, so this is
+        the space a fit with ``latent_dim=k`` gives, without running CPD again)."""
+        self._require_fitted()
+        if not 1 <= k <= self.latent_dim:
+            raise ShapeSpaceError(f"can keep 1 to {self.latent_dim} latent coordinates, not {k}")
+        out = ShapeSpace(replace(self.config, latent_dim=int(k)))
+        out.__dict__.update({name: value for name, value in self.__dict__.items()  # caches that do not depend on k
+                             if name != "config" and name != "_dense_basis"})
+        pca = PCAEM(k, random_state=self.config.random_state)
+        for attr in ("components_", "explained_variance_", "explained_variance_ratio_"):
+            setattr(pca, attr, getattr(self.pca_, attr)[:k])
+        pca.mean_, pca.n_features_in_ = self.pca_.mean_, self.pca_.n_features_in_
+        out.pca_, out.latents_, out.w_basis_ = pca, self.latents_[:, :k], self.w_basis_[:k]
+        return out
 
     def deformation(self, x) -> np.ndarray:
         """W(x): (M, 3) for a latent vector (K,), or (n, M, 3) for (n, K)."""

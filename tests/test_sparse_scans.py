@@ -1,6 +1,8 @@
 """Sparse-scan category, canonical choice (medoid, mean shape), fit-quality warning, fair baseline."""
 
+import importlib.util
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +11,8 @@ from scipy.spatial import cKDTree
 from learning.canonical import mean_shape, medoid_index
 from learning.cpd import e_step
 from learning.shape_inference import InferenceConfig, chamfer_distance, rigid_scale_baseline
+from learning.errors import ShapeSpaceError
+from learning.shape_cv import cross_validate, folds
 from learning.shape_space import ShapeSpace, ShapeSpaceConfig, ShapeSpaceWarning
 from learning.sparse_scans import ScanConfig, half_views, sparse_scan
 
@@ -92,3 +96,68 @@ def test_outlier_volume_in_the_e_step_matches_the_formula(rng):
     post = e_step(X, Y, sigma2, w, volume=V)
     np.testing.assert_allclose(post.P1, (num / (num.sum(axis=0) + c)).sum(axis=1), rtol=1e-10)
     assert post.Pt1.mean() < e_step(X, Y, sigma2, w).Pt1.mean()  # in metres CPD's 1/N outliers hardly count
+
+
+def _small_space(latent_dim=3, beta=1.0):
+    clouds = [cylinder(r, h, 200, seed=i) for i, (r, h) in enumerate([(0.03, 0.1), (0.035, 0.09), (0.028, 0.12),
+                                                                        (0.04, 0.1), (0.033, 0.08)])]
+    cfg = ShapeSpaceConfig(canonical_points=120, training_points=200, latent_dim=latent_dim, beta=beta)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ShapeSpaceWarning)
+        return clouds, ShapeSpace(cfg).fit(clouds[0], clouds)
+
+
+def test_with_latent_dim_is_the_space_a_smaller_fit_gives():
+    clouds, big = _small_space(3)
+    _, small = _small_space(2)
+    cut = big.with_latent_dim(2)
+    assert cut.latent_dim == 2 and cut.config.latent_dim == 2 and big.latent_dim == 3  # the original is untouched
+    scale = np.abs(small.latents_).max()
+    np.testing.assert_allclose(cut.latents_, small.latents_, atol=1e-5 * scale)  # same axes, same signs
+    np.testing.assert_allclose(cut.explained_variance_, small.explained_variance_, rtol=1e-6)
+    x = np.array([0.8, -0.5]) * np.sqrt(small.explained_variance_)
+    np.testing.assert_allclose(cut.dense_shape(x), small.dense_shape(x), atol=1e-7)
+    assert np.abs(cut.dense_shape(x) - big.dense_shape(np.r_[0.0, 0.0, 0.0])).max() > 1e-3  # x moves it
+    assert cut.dense_linear_basis()[1].shape[0] == 2 and big.dense_linear_basis()[1].shape[0] == 3
+    with pytest.raises(ShapeSpaceError):
+        big.with_latent_dim(4)
+
+
+def test_folds_cover_the_clouds_once():
+    parts = folds(10, 3, random_state=1)
+    assert len(parts) == 3 and sorted(np.concatenate(parts).tolist()) == list(range(10))
+    assert min(map(len, parts)) >= 3
+    with pytest.raises(ShapeSpaceError):
+        folds(3, 4)
+
+
+def test_cross_validation_scores_every_candidate_and_rejects_a_bad_kernel():
+    clouds = [cylinder(r, h, 220, seed=i) for i, (r, h) in enumerate([(0.03, 0.1), (0.035, 0.09), (0.028, 0.12),
+                                                                        (0.04, 0.1), (0.033, 0.08), (0.037, 0.11)])]
+    base = ShapeSpaceConfig(canonical="mean", canonical_points=120, training_points=220)
+    res = cross_validate(clouds, betas=(0.02, 1.0), lams=(2.0,), latent_dims=(1, 2), n_folds=2, base=base,
+                         inference=InferenceConfig(model_points=150, max_iterations=20))
+    assert set(res.scores) == {(b, 2.0, k) for b in (0.02, 1.0) for k in (1, 2)}
+    assert all(0 < v < 0.02 for v in res.scores.values())  # Chamfer of a reconstruction, in metres
+    assert res.best == min(res.scores, key=res.scores.get)
+    assert res.best[0] == 1.0  # a kernel 2 % of the radius wide lets CPD fit each scan's noise
+    assert res.config().beta == 1.0 and res.config().latent_dim == res.best[2]
+
+
+def _benchmark():
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "sparse_scans.py"
+    spec = importlib.util.spec_from_file_location("benchmarks.sparse_scans", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_sparse_scan_reconstruction_beats_the_hindsight_best_training_scan():
+    """Issue 15's acceptance on the benchmark's category (seed 0: 10 training scans, 3 test scans, 12 half
+    views), with the benchmark's fixed settings: the mean reconstruction error is at most the hindsight-best
+    training scan's. About 40 s of CPU (minutes of wall time on a loaded machine)."""
+    r = _benchmark().evaluate(10, 3, 0, echo=lambda *a, **k: None)
+    assert len(r["ours"]) == 12
+    assert r["ours"].mean() <= r["hindsight"].mean(), (r["ours"].mean(), r["hindsight"].mean())
+    assert np.all(r["ours"] < 0.02)  # no view is lost
