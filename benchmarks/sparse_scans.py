@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 #: the shape space of this benchmark (fixed by training-set cross-validation, see the docstring)
-SPACE = dict(canonical="mean", beta=2.0, lam=2.0, latent_dim=3)
+SPACE = dict(canonical="mean", beta=2.0, lam=2.0, latent_dim=4)
 #: the inference settings of this benchmark (fixed; see docs/shape_space.md)
 INFERENCE = dict(model_points=400, max_iterations=40, sigma2_start="nearest", start="arc")
 
@@ -73,7 +73,7 @@ def bench(quick: bool):
     """Rows for ``exograsp bench``: mean Chamfer against the hindsight-best training scan; time per view."""
     from exograsp.bench import Row
 
-    r = evaluate(4 if quick else 10, 1 if quick else 3, 0, echo=lambda *a, **k: None)
+    r = evaluate(5 if quick else 10, 1 if quick else 3, 0, echo=lambda *a, **k: None)  # 5 clouds span 4 latents
     return [Row("sparse scans: half-view reconstruction, Chamfer (mean)", float(r["ours"].mean()) * 1e3, "mm",
                 "hindsight-best training scan", float(r["hindsight"].mean()) * 1e3),
             Row("sparse scans: inference per half view (median)", float(np.median(r["times"])), "s",
@@ -84,7 +84,7 @@ def bench(quick: bool):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", default="0", help="comma-separated category seeds (0; evaluation seeds: 0,5,6,7)")
-    parser.add_argument("--train", type=int, default=10)
+    parser.add_argument("--train", type=int, default=10, help="training scans (10; at least 5 for 4 latents)")
     parser.add_argument("--test", type=int, default=3)
     parser.add_argument("--cv", action="store_true", help="only cross-validate SPACE on each seed's training scans")
     args = parser.parse_args()

@@ -108,7 +108,7 @@ def _small_space(latent_dim=3, beta=1.0):
 
 
 def test_with_latent_dim_is_the_space_a_smaller_fit_gives():
-    clouds, big = _small_space(3)
+    _, big = _small_space(3)
     _, small = _small_space(2)
     cut = big.with_latent_dim(2)
     assert cut.latent_dim == 2 and cut.config.latent_dim == 2 and big.latent_dim == 3  # the original is untouched
