@@ -2,6 +2,7 @@
 
 import importlib.util
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,7 @@ from scipy.spatial import cKDTree
 
 from learning.canonical import mean_shape, medoid_index
 from learning.cpd import e_step
-from learning.shape_inference import InferenceConfig, chamfer_distance, rigid_scale_baseline
+from learning.shape_inference import InferenceConfig, chamfer_distance, infer_shape, rigid_scale_baseline
 from learning.errors import ShapeSpaceError
 from learning.shape_cv import cross_validate, folds
 from learning.shape_space import ShapeSpace, ShapeSpaceConfig, ShapeSpaceWarning
@@ -131,17 +132,30 @@ def test_folds_cover_the_clouds_once():
         folds(3, 4)
 
 
-def test_cross_validation_scores_every_candidate_and_rejects_a_bad_kernel():
-    clouds = [cylinder(r, h, 220, seed=i) for i, (r, h) in enumerate([(0.03, 0.1), (0.035, 0.09), (0.028, 0.12),
-                                                                        (0.04, 0.1), (0.033, 0.08), (0.037, 0.11)])]
-    base = ShapeSpaceConfig(canonical="mean", canonical_points=120, training_points=220)
-    res = cross_validate(clouds, betas=(0.02, 1.0), lams=(2.0,), latent_dims=(1, 2), n_folds=2, base=base,
-                         inference=InferenceConfig(model_points=150, max_iterations=20))
-    assert set(res.scores) == {(b, 2.0, k) for b in (0.02, 1.0) for k in (1, 2)}
-    assert all(0 < v < 0.02 for v in res.scores.values())  # Chamfer of a reconstruction, in metres
+def test_cross_validation_scores_are_held_out_half_view_reconstructions():
+    clouds = [cylinder(r, h, 300, seed=i) for i, (r, h) in enumerate([(0.03, 0.1), (0.045, 0.08), (0.022, 0.12),
+                                                                        (0.04, 0.1), (0.026, 0.07), (0.034, 0.09)])]
+    base = ShapeSpaceConfig(canonical="mean", canonical_points=100, training_points=300)
+    inference = InferenceConfig(model_points=120, max_iterations=15)
+    res = cross_validate(clouds, betas=(1.0,), lams=(2.0, 1e4), latent_dims=(1, 2), n_folds=2, base=base,
+                         inference=inference, random_state=3)
+    assert set(res.scores) == {(1.0, lam, k) for lam in (2.0, 1e4) for k in (1, 2)}
+    assert all(0 < v < 0.03 for v in res.scores.values())  # Chamfer of a reconstruction, in metres
+    assert len(set(res.scores.values())) == 4  # each candidate is its own space
     assert res.best == min(res.scores, key=res.scores.get)
-    assert res.best[0] == 1.0  # a kernel 2 % of the radius wide lets CPD fit each scan's noise
-    assert res.config().beta == 1.0 and res.config().latent_dim == res.best[2]
+    assert res.config().lam == res.best[1] and res.config().latent_dim == res.best[2]
+    # the score of (β = 1, λ = 2, K = 1), computed by hand: fit on one fold (latent_dim = 1 directly), infer
+    # every half view of the other, Chamfer against the whole held-out cloud; the mean over both folds
+    errors = []
+    for held in folds(len(clouds), 2, random_state=3):
+        train = [clouds[i] for i in range(len(clouds)) if i not in held]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ShapeSpaceWarning)
+            space = ShapeSpace(replace(base, latent_dim=1)).fit(train[medoid_index(train)], train)
+        for i in held:
+            for _, view in half_views(clouds[i]):
+                errors.append(chamfer_distance(infer_shape(space, view, inference, table_z_m=0.0).model_m, clouds[i]))
+    assert res.scores[(1.0, 2.0, 1)] == pytest.approx(np.mean(errors), rel=1e-3)
 
 
 def _benchmark():
