@@ -78,6 +78,8 @@ def bench(quick: bool):
                 "hindsight-best training scan", float(r["hindsight"].mean()) * 1e3),
             Row("sparse scans: inference per half view (median)", float(np.median(r["times"])), "s",
                 "paper's inference time", 10.0),
+            Row("sparse scans: inference per half view (median, CPU time)", float(np.median(r["cpu"])), "s",
+                "issue 15's bound", 0.25),
             Row("sparse scans: build shape space", r["build_s"], "s")]
 
 
