@@ -108,7 +108,7 @@ def _small_space(latent_dim=3, beta=1.0):
         return clouds, ShapeSpace(cfg).fit(clouds[0], clouds)
 
 
-def test_with_latent_dim_is_the_space_a_smaller_fit_gives():
+def test_with_latent_dim_is_the_space_a_smaller_fit_gives(tmp_path):
     _, big = _small_space(3)
     _, small = _small_space(2)
     cut = big.with_latent_dim(2)
@@ -120,6 +120,9 @@ def test_with_latent_dim_is_the_space_a_smaller_fit_gives():
     np.testing.assert_allclose(cut.dense_shape(x), small.dense_shape(x), atol=1e-7)
     assert np.abs(cut.dense_shape(x) - big.dense_shape(np.r_[0.0, 0.0, 0.0])).max() > 1e-3  # x moves it
     assert cut.dense_linear_basis()[1].shape[0] == 2 and big.dense_linear_basis()[1].shape[0] == 3
+    loaded = ShapeSpace.load(cut.save(tmp_path / "cut.npz"))
+    assert loaded.latent_dim == 2
+    np.testing.assert_allclose(loaded.dense_shape(x), cut.dense_shape(x), atol=1e-12)
     with pytest.raises(ShapeSpaceError):
         big.with_latent_dim(4)
 
