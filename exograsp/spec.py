@@ -271,8 +271,6 @@ class ProcessSpec:
     def __post_init__(self) -> None:
         if not (isinstance(self.max_restarts, int) and self.max_restarts >= 0):
             raise SpecError(f"process.max_restarts must be an integer >= 0, got {self.max_restarts!r}")
-
-    def __post_init__(self) -> None:
         if self.teleop_in not in TELEOP_HOSTS:
             raise SpecError(f"process.teleop_in: expected one of {', '.join(TELEOP_HOSTS)}, got {self.teleop_in!r}")
 
