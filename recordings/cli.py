@@ -155,7 +155,6 @@ def _load_metadata(path: Path | None) -> dict:
 def _record(args: argparse.Namespace) -> int:
     import signal
     import threading
-    import time
     from dataclasses import replace
 
     from tqdm import tqdm

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from hardware import svh, uhex
-from hardware.clock import SimClock
 from teleop.bus import LocalBus, codec, topics
 from teleop.errors import CodecError, TeleopConfigError
 from teleop.nodes.node import JointStatePublisher
