@@ -31,6 +31,7 @@ _LAZY: dict[str, str] = {
     "infer_shape": "learning.shape_inference",
     "ShapeSpace": "learning.shape_space",
     "ShapeSpaceConfig": "learning.shape_space",
+    "cross_validate": "learning.shape_cv",
     "SynergySpace": "learning.synergies",
     "SelfCollision": "learning.self_collision",
     "FingertipTarget": "learning.synergy_ik",
