@@ -27,6 +27,7 @@ from pathlib import Path
 from exograsp.paths import calibration_path, session_paths
 from exograsp.processes import Child, StatusBoard, free_tcp_port
 from exograsp.spec import SessionSpec
+from exograsp.supervisor import Supervisor
 from exograsp.spec_io import spec_to_toml, write_spec
 from hardware.clock import WallClock
 from sim_backend.svh_model import urdf_path
@@ -104,7 +105,8 @@ class RealtimeResult:
     """What a real-time session observed: the recording and spec paths, the nodes' final
     summaries (counters, loop ``rate`` statistics, passivity), their READY messages (with
     the ``configs`` each built), every STATUS and EVENTS message, and the children that
-    died before the end (name → exit code)."""
+    died before the end (name → exit code of the first death; ``restarts``: name →
+    ``{"deaths", "restarts", "down"}``, see ``exograsp.supervisor``)."""
 
     recording: Path | None
     spec_path: Path
@@ -114,6 +116,16 @@ class RealtimeResult:
     events: list[dict]
     died: dict[str, int]
     calibrated_now: bool
+    restarts: dict[str, dict] = dataclasses.field(default_factory=dict)
+
+
+def _summaries(children: dict[str, Child]) -> dict[str, dict]:
+    """Each node's final summary by node name (a process may run two nodes), ``{}`` for a
+    child that printed none."""
+    out: dict[str, dict] = {}
+    for name, child in children.items():
+        out.update(child.summaries or {name: child.summary or {}})
+    return out
 
 
 class RealtimeSession:
@@ -145,11 +157,33 @@ class RealtimeSession:
         fifo = {"exo": p.low_level_fifo_priority, "hand": p.low_level_fifo_priority,
                 "teleop": p.teleop_fifo_priority}.get(name, 0)
         argv = argv or [*self._exograsp, "node", "exo" if name == "calibration" else name, "--spec", str(spec_path),
-                        "--wait-ack", *self._child_sets]
+                        "--wait-ack", *self._child_sets, *(["--with-teleop"] if "teleop" in self.hosted(name)[1:] else [])]
         child = Child(name, argv, self.paths.logs, nice=p.low_level_nice if name in low else 0, cpu=cpu,
                       fifo_priority=fifo)
         self.children[name] = child
         return child
+
+    def respawn(self, name: str) -> Child:
+        """Start node ``name`` again as it was started (its log so far kept as
+        ``<name>.<n>.log``); it waits for its acknowledgement (``exograsp.supervisor``)."""
+        old = self.children[name]
+        old.stop()  # already dead: closes its log
+        n = sum(1 for _ in self.paths.logs.glob(f"{name}.*.log")) + 1
+        old.log_path.rename(old.log_path.with_name(f"{name}.{n}.log"))
+        return self._spawn(name, self.paths.spec, argv=old.argv)
+
+    def rejoin_command(self, name: str) -> str:
+        """The command line that starts node ``name`` by hand so that it rejoins this session."""
+        return f"exograsp node {name} --spec {self.paths.spec} --connect {self._hub}"
+
+    def host(self, name: str) -> str:
+        """The child process that runs node ``name``: the teleop node runs in the exo's
+        process and loop when ``process.teleop_in`` is "exo"; every other node in its own."""
+        return "exo" if name == "teleop" and self.spec.process.teleop_in == "exo" else name
+
+    def hosted(self, child: str) -> list[str]:
+        """The nodes child process ``child`` runs: itself, and the teleop node in the exo's."""
+        return [child, *(["teleop"] if child != "teleop" and self.host("teleop") == child else [])]
 
     def _wait(self, board: ReadyBoard, what: str, predicate, children) -> None:
         """Block until ``predicate(board.ready)``; a dead child or the timeout is an error."""
@@ -166,7 +200,7 @@ class RealtimeSession:
     def _start(self, board: ReadyBoard, names: list[str], spec_path: Path) -> None:
         """Start the nodes ``names``; acknowledge them (they then start their loops) once they
         are ready and the recorder, if any, hears them: nothing they publish is lost."""
-        started = [self._spawn(n, spec_path) for n in names]
+        started = [self._spawn(n, spec_path) if self.host(n) == n else self.children[self.host(n)] for n in names]
         self._wait(board, f"{', '.join(names)} ready", lambda r: all(n in r for n in names), started)
         if "recorder" in self.children:
             self._wait(board, f"the recorder hearing {', '.join(names)}",
@@ -209,7 +243,6 @@ class RealtimeSession:
         """The whole session; ``on_tick(t_s, session)`` is called about every 0.1 s
         (tests use it to inject faults)."""
         clock = WallClock()
-        died: dict[str, int] = {}
         tty = hasattr(self.status_stream, "isatty") and self.status_stream.isatty()
         with ZenohBus(self.bus_config) as bus:
             board, ready = StatusBoard(bus), ReadyBoard(bus)
@@ -241,16 +274,14 @@ class RealtimeSession:
                 if spec.recorder.enabled:
                     ready.ack(["recorder"])
                 self._start_operator(ready)
+                supervisor = Supervisor(self, bus, ready, spec.process.max_restarts, self.status_stream,
+                                        sim_exo=spec.exo.driver == "sim")
                 t0 = time.monotonic()
                 next_line = 0.0
                 while (t_s := time.monotonic() - t0) < spec.session.duration_s:
                     if on_tick is not None:
                         on_tick(t_s, self)
-                    for name, child in self.children.items():
-                        if not child.alive() and name not in died:
-                            died[name] = child.proc.returncode
-                            print(f"\n{name} node exited (code {child.proc.returncode}) at t={t_s:.1f}s",
-                                  file=self.status_stream)
+                    supervisor.check(t_s)
                     if t_s >= next_line:
                         line = board.line(t_s, self.children)
                         print(("\r" + line) if tty else line, end="" if tty else "\n", file=self.status_stream,
@@ -265,8 +296,8 @@ class RealtimeSession:
                 print(file=self.status_stream)
             result = RealtimeResult(
                 recording=self.paths.recording if spec.recorder.enabled else None, spec_path=spec_path,
-                summaries={n: ch.summary or {} for n, ch in self.children.items()}, ready=dict(ready.ready),
-                statuses=list(board.statuses), events=list(board.events), died=died,
-                calibrated_now=calibrated_now)
+                summaries=_summaries(self.children), ready=dict(ready.ready),
+                statuses=list(board.statuses), events=list(board.events), died=supervisor.died,
+                calibrated_now=calibrated_now, restarts=supervisor.summary())
         return result
 
