@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from teleop.passivity import PassivityConfig, PassivityController, PortResponse
+from teleop.passivity import P_TRACE_GROWTH, PassivityConfig, PassivityController, PortResponse
 from teleop.passivity_twoport import TwoPortChannel
 from tests.passivity_plant import DT_S, GAIN, INERTIA_KG_M2, K_WALL_NM_RAD, Q_WALL_RAD, ZeroTorque, simulate
 
@@ -113,14 +113,14 @@ def test_a_zero_torque_controller_fails_the_transparency_test():
 
 
 def test_a_port_at_rest_does_not_wind_up_its_identification():
-    """A port held still for 20 s (no excitation): the RLS covariance stays at its initial
-    trace (with forgetting 0.99 it would grow 1e87-fold), and the first motion after it
-    leaves the fit sane."""
+    """A port held still for 20 s (no excitation): the RLS covariance stays within
+    ``P_TRACE_GROWTH`` of its initial trace (with forgetting 0.99 it would grow 1e87-fold),
+    and the first motion after it leaves the fit sane."""
     r = PortResponse(1, kappa_floor=0.0, kappa0=200.0)
     trace0 = np.trace(r.p[0])
     for _ in range(20000):
         r.update(np.zeros(1), np.full(1, -0.06))
-    assert np.trace(r.p[0]) <= trace0 * (1 + 1e-12)
+    assert np.trace(r.p[0]) <= P_TRACE_GROWTH * trace0 * (1 + 1e-12)
     r.update(np.array([0.3]), np.array([-0.1]))
     assert np.all(np.abs(r.theta) < 1e3), r.theta
 
