@@ -75,14 +75,14 @@ def _with_retry(run, attempts: int = 2):
 
 
 #: The runs of ``bench``: label, teleop rate [Hz], where the teleop node runs (process.teleop_in).
-RUNS = (("100 Hz teleop", 100.0, "exo"), ("1 kHz teleop", 1000.0, "exo"),
+RUNS = (("100 Hz teleop", 100.0, "auto"), ("1 kHz teleop", 1000.0, "auto"),
         ("1 kHz teleop in its own process", 1000.0, "own"))
 
 
 def bench(quick: bool):
-    """Rows for ``exograsp bench``: loop overruns of every node with the teleop node at 100 Hz and at 1 kHz
-    (in the exo's process, the default, and in a process of its own: the reference measured in the same
-    run), the exo sample -> hand command latency beside the raw Zenoh loopback latency and the targets."""
+    """Rows for ``exograsp bench``: loop overruns of every node with the teleop node at 100 Hz (its own
+    process, the default) and at 1 kHz (in the exo's loop, the default, and in a process of its own: the
+    reference measured in the same run), the exo sample -> hand command latency beside the raw Zenoh loopback latency and the targets."""
     from exograsp.bench import Row
 
     rows = []

@@ -116,6 +116,12 @@ class RealtimeResult:
     calibrated_now: bool
 
 
+def teleop_in_exo(spec: SessionSpec) -> bool:
+    """The teleop node runs in the exo node's process and loop (``process.teleop_in``)."""
+    where = spec.process.teleop_in
+    return where == "exo" or (where == "auto" and spec.teleop.rate_hz >= spec.exo.rate_hz)
+
+
 def _summaries(children: dict[str, Child]) -> dict[str, dict]:
     """Each node's final summary by node name (a process may run two nodes), ``{}`` for a
     child that printed none."""
@@ -162,8 +168,9 @@ class RealtimeSession:
 
     def host(self, name: str) -> str:
         """The child process that runs node ``name``: the teleop node runs in the exo's
-        process and loop when ``process.teleop_in`` is "exo"; every other node in its own."""
-        return "exo" if name == "teleop" and self.spec.process.teleop_in == "exo" else name
+        process and loop when ``process.teleop_in`` is "exo" (or "auto" with the teleop node
+        at the exo's rate); every other node in its own."""
+        return "exo" if name == "teleop" and teleop_in_exo(self.spec) else name
 
     def _wait(self, board: ReadyBoard, what: str, predicate, children) -> None:
         """Block until ``predicate(board.ready)``; a dead child or the timeout is an error."""

@@ -238,7 +238,7 @@ class TeleopSpec(TeleopNodeConfig):
 
 
 #: Where the teleop node may run (``ProcessSpec.teleop_in``).
-TELEOP_HOSTS = ("exo", "own")
+TELEOP_HOSTS = ("auto", "exo", "own")
 
 
 @dataclass(frozen=True)
@@ -247,10 +247,12 @@ class ProcessSpec:
     1 kHz exo and hand processes (-10; needs the right to raise priority, else a warning);
     ``low_level_cpus`` they are pinned to, one each ((0, 1); () = none);
     ``low_level_fifo_priority`` their SCHED_FIFO priority (50; 0 = normal);
-    ``teleop_in``: where the teleop node runs: "exo" (default: in the exo node's process,
-    stepped right after the exo in its 1 kHz loop, so the operator's joints reach the law
-    and its torques the exo without a bus hop; its topics are still published) or "own" (a
-    process of its own, SCHED_FIFO ``teleop_fifo_priority``, 40); ``recorder_nice`` (-10: the recorder keeps up with the
+    ``teleop_in``: where the teleop node runs: "exo" (in the exo node's process, stepped
+    right after the exo in its loop, so the operator's joints reach the law and its torques
+    the exo without a bus hop; its topics are still published), "own" (a process of its
+    own, SCHED_FIFO ``teleop_fifo_priority``, 40) or "auto" (default: "exo" when the teleop
+    node runs at the exo's rate, e.g. both at 1 kHz, else "own": a slower law's cycle would
+    lengthen every n-th exo cycle); ``recorder_nice`` (-10: the recorder keeps up with the
     1 kHz topics when other work loads the machine; not real time, whose budget the loops need);
     ``ready_timeout_s``: how long a child or the recorder may take to report ready (60 s)."""
 
@@ -258,7 +260,7 @@ class ProcessSpec:
     low_level_cpus: tuple[int, ...] = (0, 1)
     low_level_fifo_priority: int = 50
     teleop_fifo_priority: int = 40
-    teleop_in: str = "exo"
+    teleop_in: str = "auto"
     recorder_nice: int = -10
     ready_timeout_s: float = 60.0
 

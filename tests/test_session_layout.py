@@ -1,5 +1,5 @@
-"""Where the teleop node runs in a real-time session (``process.teleop_in``): by default in the
-exo node's process, stepped right after the exo in its 1 kHz loop."""
+"""Where the teleop node runs in a real-time session (``process.teleop_in``): at the exo's
+1 kHz in the exo node's process, stepped right after the exo in its loop."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 
 from exograsp.node_cli import _node_rate
 from exograsp.paths import calibration_path
-from exograsp.session import RealtimeSession
+from exograsp.session import RealtimeSession, teleop_in_exo
 from exograsp.sim_scenario import virtual_calibration
 from exograsp.spec import SpecError
 from exograsp.spec_io import load_spec
@@ -21,9 +21,12 @@ from teleop.bus import topics
 from teleop.rate import RateStats
 
 
-def test_teleop_in_names_a_known_host():
-    assert load_spec().process.teleop_in == "exo"
-    assert load_spec(values={"process.teleop_in": "own"}).process.teleop_in == "own"
+def test_teleop_in_names_a_known_host_and_auto_follows_the_rates():
+    assert load_spec().process.teleop_in == "auto"
+    assert not teleop_in_exo(load_spec(values={"teleop.rate_hz": 100.0}))  # a slower law: its own process
+    assert teleop_in_exo(load_spec(values={"teleop.rate_hz": 1000.0}))  # at the exo's 1 kHz: in its loop
+    assert teleop_in_exo(load_spec(values={"teleop.rate_hz": 100.0, "process.teleop_in": "exo"}))
+    assert not teleop_in_exo(load_spec(values={"teleop.rate_hz": 1000.0, "process.teleop_in": "own"}))
     with pytest.raises(SpecError, match="teleop_in"):
         load_spec(values={"process.teleop_in": "hand"})
 
