@@ -82,7 +82,7 @@ def register(subparsers) -> None:
         if name == "exo":
             g.add_argument("--with-teleop", action="store_true",
                            help="also run the teleop node in this process, stepped right after the exo in the "
-                                "same loop (how 'exograsp session' runs it by default: process.teleop_in = \"exo\")")
+                                "same loop (how 'exograsp session' runs a teleop node at the exo's rate: process.teleop_in)")
             g.add_argument("--program", default=None, metavar="NAME", help="scenario.program (sim driver)")
             g.add_argument("--seed", type=int, default=None, help="session.seed: offset of the program's seed")
             g.add_argument("--no-passivity", action="store_true",
