@@ -119,6 +119,12 @@ class RealtimeResult:
     restarts: dict[str, dict] = dataclasses.field(default_factory=dict)
 
 
+def teleop_in_exo(spec: SessionSpec) -> bool:
+    """The teleop node runs in the exo node's process and loop (``process.teleop_in``)."""
+    where = spec.process.teleop_in
+    return where == "exo" or (where == "auto" and spec.teleop.rate_hz >= spec.exo.rate_hz)
+
+
 def _summaries(children: dict[str, Child]) -> dict[str, dict]:
     """Each node's final summary by node name (a process may run two nodes), ``{}`` for a
     child that printed none."""
@@ -178,8 +184,9 @@ class RealtimeSession:
 
     def host(self, name: str) -> str:
         """The child process that runs node ``name``: the teleop node runs in the exo's
-        process and loop when ``process.teleop_in`` is "exo"; every other node in its own."""
-        return "exo" if name == "teleop" and self.spec.process.teleop_in == "exo" else name
+        process and loop when ``process.teleop_in`` is "exo" (or "auto" with the teleop node
+        at the exo's rate); every other node in its own."""
+        return "exo" if name == "teleop" and teleop_in_exo(self.spec) else name
 
     def hosted(self, child: str) -> list[str]:
         """The nodes child process ``child`` runs: itself, and the teleop node in the exo's."""
