@@ -77,6 +77,40 @@ def test_a_dead_node_is_restarted_up_to_the_budget_and_each_death_and_return_is_
         child.stop()
 
 
+class _SharedSession(_Session):
+    """The exo's process runs the teleop node too (``process.teleop_in``)."""
+
+    def __init__(self, log_dir: Path, argv: list[str]) -> None:
+        super().__init__(log_dir, argv)
+        self.children = {"exo": Child("exo", argv, log_dir)}
+
+    def hosted(self, child: str) -> list[str]:
+        return [child, "teleop"] if child == "exo" else [child]
+
+
+def test_a_process_running_two_nodes_is_back_only_when_both_are_and_both_are_acknowledged(tmp_path):
+    bus = LocalBus()
+    acks: list[dict] = []
+    bus.subscribe(topics.CONTROL, lambda k, p: acks.append(codec.json_from_payload(p)))
+    ready = ReadyBoard(bus)
+    session = _SharedSession(tmp_path, [sys.executable, "-c", "import sys; sys.exit(3)"])
+    sup = Supervisor(session, bus, ready, max_restarts=1)
+    announce = bus.publisher(topics.READY)
+    for name in ("exo", "teleop"):  # both were up before the process died
+        announce.put(codec.json_payload({"node": name, "event": "ready"}))
+    assert _until(lambda: not session.children["exo"].alive())
+    sup.check(1.0)
+    assert session.respawned == ["exo"] and "exo" not in ready.ready and "teleop" not in ready.ready
+    announce.put(codec.json_payload({"node": "exo", "event": "ready"}))
+    sup.check(2.0)
+    assert sup.summary()["exo"]["down"] is True and not acks  # the teleop node is not back yet
+    announce.put(codec.json_payload({"node": "teleop", "event": "ready"}))
+    sup.check(3.0)
+    assert sup.summary()["exo"]["down"] is False and {"ack": ["exo", "teleop"]} in acks
+    for child in session.children.values():
+        child.stop()
+
+
 def test_max_restarts_must_be_a_count(tmp_path, capsys):
     from exograsp.cli import main
 
