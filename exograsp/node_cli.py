@@ -3,6 +3,7 @@
     exograsp node hand --spec sessions/20261215-101500-ab12cd.spec.toml
     exograsp node exo --spec session.toml --set teleop.passivity.enabled=false
     exograsp node teleop --set 'teleop.force_reflection.gain=[0.0, 0.3, 0.3, 0.3, 0.3]'
+    exograsp node exo --with-teleop --spec FILE    # the exo and the teleop law in one 1 kHz loop
 
 The node is built from the session spec by ``exograsp.build.build_nodes(only=NAME)``, the
 same builder lockstep uses. It reports READY on the bus (with the configs it built) until
@@ -80,6 +81,9 @@ def register(subparsers) -> None:
             g.add_argument("--port", default=None, metavar="DEV",
                            help="hand.options.port (svh-serial driver): /dev/ttyUSB0, /dev/svh, a pty")
         if name == "exo":
+            g.add_argument("--with-teleop", action="store_true",
+                           help="also run the teleop node in this process, stepped right after the exo in the "
+                                "same loop (how 'exograsp session' runs a teleop node at the exo's rate: process.teleop_in)")
             g.add_argument("--program", default=None, metavar="NAME", help="scenario.program (sim driver)")
             g.add_argument("--seed", type=int, default=None, help="session.seed: offset of the program's seed")
             g.add_argument("--no-passivity", action="store_true",
@@ -142,28 +146,37 @@ def low_level_gil_switch(interval_s: float = 2e-4) -> None:
     sys.setswitchinterval(interval_s)
 
 
-#: The ``SCHED_FIFO`` priority of a real-time node's other threads (the lowest real-time one).
-HELPER_FIFO_PRIORITY = 1
+#: The niceness of a real-time node's other threads (normal policy, a high weight).
+HELPER_NICE = -10
 
 
-def loop_thread_only_real_time() -> int:
-    """Put every other thread of this real-time process (Zenoh's, created at ``zenoh.open``,
-    which inherit the loop's policy and priority) at ``SCHED_FIFO`` priority
-    ``HELPER_FIFO_PRIORITY``: below every loop, above every normal process; returns how many
-    were changed. At the loop's own priority a thread taking in a message flood runs to the
-    end before the loop gets its CPU back (periods of 54 ms); under the normal policy a
-    normal process preempts it while it holds a lock the loop's next ``put`` needs (periods
-    of 10-200 ms in a pinned session on a loaded machine). See docs/reliability.md, Load."""
-    if not _real_time_scheduled():
-        return 0
+def helper_threads_off_the_loop() -> int:
+    """Move every other thread of this real-time process (Zenoh's, created at ``zenoh.open``,
+    which inherit the loop's policy, priority and CPU) off the loop's way: onto any CPU (a
+    session pins a 1 kHz node to one, where they would queue behind the loop) and, when the
+    loop runs under a real-time policy, to the normal policy at niceness ``HELPER_NICE``. At
+    the loop's own priority a thread taking in a message flood runs to the end before the
+    loop gets its CPU back; at any real-time priority a flood makes it use the kernel's
+    real-time budget (95 % of each CPU) and the throttling then stalls the loop too. Niced,
+    it still wins the CPU against normal processes quickly (while it holds a lock the loop's
+    next ``put`` needs). Returns how many threads were changed."""
     me, changed = threading.get_native_id(), 0
+    real_time = _real_time_scheduled()
+    everywhere = set(range(os.cpu_count() or 1))
+    unpin = os.sched_getaffinity(0) != everywhere
     for tid in map(int, os.listdir("/proc/self/task")):
         if tid == me:
             continue
         try:
-            if os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR):
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(HELPER_FIFO_PRIORITY))
-                changed += 1
+            touched = False
+            if unpin:
+                os.sched_setaffinity(tid, everywhere)
+                touched = True
+            if real_time and os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR):
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                os.setpriority(os.PRIO_PROCESS, tid, HELPER_NICE)
+                touched = True
+            changed += int(touched)
         except OSError:  # the thread ended meanwhile
             continue
     return changed
@@ -184,7 +197,8 @@ def run_node(args) -> int:
     name = args.node_kind
     try:
         spec = load_spec(args.spec, [*node_sets(args), *bus_sets(args), *args.sets])
-        return _serve(name, spec, args.duration, args.wait_ack, getattr(args, "ack", ()))
+        names = (name, "teleop") if getattr(args, "with_teleop", False) else (name,)
+        return _serve(names, spec, args.duration, args.wait_ack, getattr(args, "ack", ()))
     except (TeleopError, HardwareError, ValueError, ImportError) as exc:
         print(f"exograsp node {name}: error: {exc}", file=sys.stderr)
         return 2
@@ -217,7 +231,11 @@ def acknowledge(bus, me: str, names: tuple[str, ...], timeout_s: float, sim_exo:
         board.close()
 
 
-def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False, ack: tuple[str, ...] = ()) -> int:
+def _serve(names: tuple[str, ...], spec, duration_s: float | None, wait_ack: bool = False,
+           ack: tuple[str, ...] = ()) -> int:
+    """Build the nodes ``names`` (one, or the exo and the teleop node) and step them in one
+    real-time loop, in that order, until stopped; one summary line per node. With ``ack``
+    (node names) this process acknowledges them as a session would (``acknowledge``)."""
     from exograsp.build import build_nodes
     from hardware.clock import WallClock
     from teleop.bus import ZenohBus
@@ -226,40 +244,58 @@ def _serve(name: str, spec, duration_s: float | None, wait_ack: bool = False, ac
 
     low_level_gil_switch()  # every node runs a 1 kHz loop next to its bus callbacks
     clock, stop = WallClock(spin_s=0.0 if _real_time_scheduled() else 2e-4), threading.Event()
+    label = "+".join(names)
 
     def on_signal(signum, frame) -> None:
-        log.info("node %s: %s received, stopping", name, signal.Signals(signum).name)
+        log.info("node %s: %s received, stopping", label, signal.Signals(signum).name)
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with ZenohBus(replace(spec.bus, identity=name)) as bus:  # identity: the --secure file
-            built = build_nodes(spec, bus, clock, only=(name,))
-            node = built.nodes[name]
-            configs = built.configs()[name]
-            announcer = Announcer(bus, name, lambda: {"configs": configs})
-            log.info("node %s: %s", name, configs["node"])
+        with ZenohBus(replace(spec.bus, identity=names[0])) as bus:  # identity: the --secure file
+            built = build_nodes(spec, bus, clock, only=names)
+            nodes = [built.nodes[n] for n in names]
+            configs = built.configs()
+            announcers = [Announcer(bus, n, lambda n=n: {"configs": configs[n]}) for n in names]
+            for n in names:
+                log.info("node %s: %s", n, configs[n]["node"])
             try:  # the session acknowledges once its recorder hears us: then the loop starts
                 if ack:
-                    acknowledge(bus, name, ack, spec.process.ready_timeout_s, spec.exo.driver == "sim")
-                while wait_ack and not (announcer.acked.wait(0.1) or stop.is_set()):
+                    acknowledge(bus, names[0], ack, spec.process.ready_timeout_s, spec.exo.driver == "sim")
+                while wait_ack and not (all(a.acked.wait(0.1) for a in announcers) or stop.is_set()):
                     pass
-                print(json.dumps({"node": name, "event": "ready"}), flush=True)
-                log.info("node %s: %d helper threads below the loop", name, loop_thread_only_real_time())
-                stats = run_realtime([node], stop, duration_s=duration_s, clock=clock, on_cycle=built.on_cycle)
+                print(json.dumps({"node": label, "event": "ready"}), flush=True)
+                log.info("node %s: %d helper threads below the loop", label, helper_threads_off_the_loop())
+                stats = run_realtime(nodes, stop, duration_s=duration_s, clock=clock, on_cycle=built.on_cycle)
             finally:
-                announcer.close()
+                for a in announcers:
+                    a.close()
                 built.close()
             usage = resource.getrusage(resource.RUSAGE_SELF)
-            summary = {"node": name, "event": "stopped", "counters": node.counters(), "rate": stats.as_dict(),
-                       "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
-                       "callback_errors": bus.callback_errors.total, **_extra_summary(name, built)}
+            summaries = [{"node": n, "event": "stopped", "counters": built.nodes[n].counters(),
+                          "rate": _node_rate(built.nodes[n], stats), "cpu_s": round(usage.ru_utime + usage.ru_stime, 3),
+                          "callback_errors": bus.callback_errors.total, **_extra_summary(n, built)} for n in names]
+            if len(names) > 1:
+                for s in summaries:
+                    s["process"] = label  # cpu_s is the whole process's
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-    log.info("node %s stopped: %s", name, summary)
-    print(json.dumps(summary), flush=True)
+    for summary in summaries:
+        log.info("node %s stopped: %s", summary["node"], summary)
+        print(json.dumps(summary), flush=True)
     return 0
+
+
+def _node_rate(node, stats) -> dict:
+    """The loop's statistics as ``node`` saw them: the loop's own for a node stepped every
+    cycle; for a slower node (stepped every n-th cycle) its own cycles and overruns."""
+    loop = stats.as_dict()
+    if abs(node.period_s * stats.rate_hz - 1.0) < 1e-9:
+        return loop
+    counters = node.counters()
+    return {**loop, "rate_hz": 1.0 / node.period_s, "cycles": counters.get("cycles", 0),
+            "overruns": counters.get("overruns", 0), "loop_rate_hz": stats.rate_hz}
 
 
 def _extra_summary(name: str, built) -> dict:
@@ -270,4 +306,6 @@ def _extra_summary(name: str, built) -> dict:
            "rejected": dict(node.inbox.rejects.counts)}
     if built.port is not None:
         out["passivity"] = built.port.summary()
+    if getattr(node, "channel_port", None) is not None:  # the hand side of the two-port
+        out["two_port"] = node.channel_port.summary()
     return out

@@ -216,9 +216,12 @@ class PassivitySpec(PassivityConfig):
     """``[teleop.passivity]``: ``PassivityConfig`` of the controller at the exo's actuator
     ports, plus ``publish_hz`` of PASSIVITY (100 Hz). For a sim exo the loader fills the
     optional model ``port_mass_nm_s_rad`` with ``sim_scenario.sim_damping_caps`` unless given
-    (it can only make the controller more cautious)."""
+    (it can only make the controller more cautious). ``two_port``: the exo <-> hand channel's
+    two-port controller instead (``teleop.nodes.channel_ports``: each side's budget is the
+    other's energy, exchanged on ``exograsp/teleop/energy/*``; False, the one-port)."""
 
     publish_hz: float = 100.0
+    two_port: bool = False
 
     def law_config(self) -> PassivityConfig:
         return base_config(self, PassivityConfig)
@@ -237,13 +240,22 @@ class TeleopSpec(TeleopNodeConfig):
     passivity: PassivitySpec = field(default_factory=PassivitySpec)
 
 
+#: Where the teleop node may run (``ProcessSpec.teleop_in``).
+TELEOP_HOSTS = ("auto", "exo", "own")
+
+
 @dataclass(frozen=True)
 class ProcessSpec:
     """``[process]``: how a real-time session runs its processes. ``low_level_nice`` of the
     1 kHz exo and hand processes (-10; needs the right to raise priority, else a warning);
     ``low_level_cpus`` they are pinned to, one each ((0, 1); () = none);
     ``low_level_fifo_priority`` their SCHED_FIFO priority (50; 0 = normal);
-    ``teleop_fifo_priority`` (40); ``recorder_nice`` (-10: the recorder keeps up with the
+    ``teleop_in``: where the teleop node runs: "exo" (in the exo node's process, stepped
+    right after the exo in its loop, so the operator's joints reach the law and its torques
+    the exo without a bus hop; its topics are still published), "own" (a process of its
+    own, SCHED_FIFO ``teleop_fifo_priority``, 40) or "auto" (default: "exo" when the teleop
+    node runs at the exo's rate, e.g. both at 1 kHz, else "own": a slower law's cycle would
+    lengthen every n-th exo cycle); ``recorder_nice`` (-10: the recorder keeps up with the
     1 kHz topics when other work loads the machine; not real time, whose budget the loops need);
     ``ready_timeout_s``: how long a child or the recorder may take to report ready (60 s);
     ``max_restarts``: how many times a node process that dies mid-session is restarted (3;
@@ -253,6 +265,7 @@ class ProcessSpec:
     low_level_cpus: tuple[int, ...] = (0, 1)
     low_level_fifo_priority: int = 50
     teleop_fifo_priority: int = 40
+    teleop_in: str = "auto"
     recorder_nice: int = -10
     ready_timeout_s: float = 60.0
     max_restarts: int = 3
@@ -260,6 +273,8 @@ class ProcessSpec:
     def __post_init__(self) -> None:
         if not (isinstance(self.max_restarts, int) and self.max_restarts >= 0):
             raise SpecError(f"process.max_restarts must be an integer >= 0, got {self.max_restarts!r}")
+        if self.teleop_in not in TELEOP_HOSTS:
+            raise SpecError(f"process.teleop_in: expected one of {', '.join(TELEOP_HOSTS)}, got {self.teleop_in!r}")
 
 
 @dataclass(frozen=True)

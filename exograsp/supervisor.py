@@ -72,8 +72,13 @@ class Supervisor:
             if record.counted is not child and not child.alive():
                 record.counted = child
                 self._down(name, child.proc.returncode, record, t_s)
-            if record.down_since_s is not None and name in self.ready.ready:
+            if record.down_since_s is not None and all(n in self.ready.ready for n in self._hosted(name)):
                 self._up(name, record, t_s)
+
+    def _hosted(self, name: str) -> list[str]:
+        """The nodes child process ``name`` runs (the exo's may run the teleop node too)."""
+        hosted = getattr(self.session, "hosted", None)
+        return hosted(name) if hosted is not None else [name]
 
     def _say(self, text: str) -> None:
         log.warning(text)
@@ -88,7 +93,8 @@ class Supervisor:
         if record.down_since_s is None:  # (a restarted process that dies before READY: still down)
             record.down_since_s = time.monotonic()
         restarting = name in RESTARTABLE and record.restarts < self.max_restarts
-        self.ready.ready.pop(name, None)  # its next READY is the new process's
+        for n in self._hosted(name):
+            self.ready.ready.pop(n, None)  # its next READY is the new process's
         if name == "exo":
             self.ready.ready.pop("operator", None)
         self._publish(kind="node_down", node=name, exit_code=code, restarting=restarting)
@@ -102,7 +108,7 @@ class Supervisor:
             self.session.respawn(name)
 
     def _up(self, name: str, record: NodeRecord, t_s: float) -> None:
-        self.ready.ack([name])
+        self.ready.ack(self._hosted(name))
         if name == "exo" and self.sim_exo:
             self.ready.command(start_operator=True)
         down_s = time.monotonic() - record.down_since_s

@@ -77,6 +77,40 @@ def test_a_dead_node_is_restarted_up_to_the_budget_and_each_death_and_return_is_
         child.stop()
 
 
+class _SharedSession(_Session):
+    """The exo's process runs the teleop node too (``process.teleop_in``)."""
+
+    def __init__(self, log_dir: Path, argv: list[str]) -> None:
+        super().__init__(log_dir, argv)
+        self.children = {"exo": Child("exo", argv, log_dir)}
+
+    def hosted(self, child: str) -> list[str]:
+        return [child, "teleop"] if child == "exo" else [child]
+
+
+def test_a_process_running_two_nodes_is_back_only_when_both_are_and_both_are_acknowledged(tmp_path):
+    bus = LocalBus()
+    acks: list[dict] = []
+    bus.subscribe(topics.CONTROL, lambda k, p: acks.append(codec.json_from_payload(p)))
+    ready = ReadyBoard(bus)
+    session = _SharedSession(tmp_path, [sys.executable, "-c", "import sys; sys.exit(3)"])
+    sup = Supervisor(session, bus, ready, max_restarts=1)
+    announce = bus.publisher(topics.READY)
+    for name in ("exo", "teleop"):  # both were up before the process died
+        announce.put(codec.json_payload({"node": name, "event": "ready"}))
+    assert _until(lambda: not session.children["exo"].alive())
+    sup.check(1.0)
+    assert session.respawned == ["exo"] and "exo" not in ready.ready and "teleop" not in ready.ready
+    announce.put(codec.json_payload({"node": "exo", "event": "ready"}))
+    sup.check(2.0)
+    assert sup.summary()["exo"]["down"] is True and not acks  # the teleop node is not back yet
+    announce.put(codec.json_payload({"node": "teleop", "event": "ready"}))
+    sup.check(3.0)
+    assert sup.summary()["exo"]["down"] is False and {"ack": ["exo", "teleop"]} in acks
+    for child in session.children.values():
+        child.stop()
+
+
 def test_max_restarts_must_be_a_count(tmp_path, capsys):
     from exograsp.cli import main
 
@@ -105,8 +139,9 @@ def test_a_killed_exo_process_is_restarted_and_the_session_and_its_recording_go_
     from recordings.reader import Recording
     from recordings.recorder import new_session_id
 
+    # the teleop node in a process of its own, so that its watchdog can be seen going stale
     spec = load_spec(values={"operator.calibration_dir": str(calibration_dir), "session.duration_s": 16.0,
-                             "scenario.object.name": "glass"})
+                             "scenario.object.name": "glass", "process.teleop_in": "own"})
     out = io.StringIO()
     session = RealtimeSession(spec, out_dir=tmp_path, session_id=new_session_id(), status_stream=out)
     killed: dict = {}
@@ -134,7 +169,9 @@ def test_a_killed_exo_process_is_restarted_and_the_session_and_its_recording_go_
     stale = [s for s in result.statuses if t_kill + spec.teleop.exo_timeout_s + 0.3 < s["stamp_s"] < t_up - 0.2]
     assert stale and all(s["watchdogs"]["exo"]["expired"] and s["hand_command"] == "held" for s in stale)
     later = [s for s in result.statuses if s["stamp_s"] > t_up + 1.0]
-    assert later and not later[-1]["watchdogs"]["exo"]["expired"] and later[-1]["feedback"] == "on", later[-1:]
+    # (not the very last status: at shutdown the exo may stop before the teleop node's last one)
+    back = [s for s in later if not s["watchdogs"]["exo"]["expired"] and s["feedback"] == "on"]
+    assert len(back) >= 0.5 * len(later) > 0, later[-3:]
     assert result.summaries["exo"]["counters"]["cycles"] > 1000  # the new process ran to the end
     assert result.summaries["teleop"]["rate"]["cycles"] > 0
 
