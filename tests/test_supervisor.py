@@ -55,7 +55,7 @@ def test_a_dead_node_is_restarted_up_to_the_budget_and_each_death_and_return_is_
     out = io.StringIO()
     sup = Supervisor(session, bus, ready, max_restarts=2, status_stream=out)
     for _ in range(3):  # each process exits at once: down, restarted, down, ...
-        assert _until(lambda: not session.children["hand"].alive())
+        assert _until(lambda: not any(c.alive() for c in session.children.values()))
         sup.check(1.0)
     assert session.respawned == ["hand", "hand"]  # the budget: 2 restarts, then it stays down
     assert sup.died == {"hand": 3, "recorder": 3}
