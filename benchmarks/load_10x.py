@@ -4,7 +4,7 @@ Usage: ``.venv/bin/python benchmarks/load_10x.py [--seconds 60] [--scale 10] [--
 
 Three processes on loopback: ``exograsp record`` (listening), ``exograsp node hand --driver
 sim`` and this one, which publishes the session's topic mix (``recordings.traffic``) at
-``scale`` times its rates (1x = 1,710 messages/s; the hand commands then arrive at
+``scale`` times its rates (1x: the sum of the topics' rates, 2,110 messages/s; the hand commands then arrive at
 ``scale`` x 100 Hz at the hand node too). Reports what was published, what the recorder
 received, wrote and dropped (per the file's own ``exograsp.recorder_stats`` record), the
 messages lost on the bus (published - received), and the hand loop's overruns and shed
@@ -135,7 +135,7 @@ def run_load(seconds: float, scale: float, out_dir: Path, hand_fifo: int = Proce
     rate = node["rate"]
     return {
         "seconds": round(elapsed_s, 2), "scale": scale, "messages_per_s": round(sum(traffic.published.values()) / elapsed_s),
-        "nominal_messages_per_s": round(scale * 1710),
+        "nominal_messages_per_s": round(scale * sum(topics.TOPICS[k].rate_hz for k in traffic.published)),
         "total": total, "lost_on_bus": total["published"] - total["received"],
         "hand_node": {"cycles": rate["cycles"], "overruns": rate["overruns"],
                       "overrun_fraction": rate["overruns"] / max(rate["cycles"], 1),
