@@ -45,7 +45,9 @@ def test_the_teleop_node_runs_in_the_exo_loop_and_handles_each_sample_in_its_cyc
     exo, teleop = result.summaries["exo"], result.summaries["teleop"]
     assert exo["process"] == teleop["process"] == "exo+teleop"
     assert teleop["rate"]["cycles"] == exo["rate"]["cycles"] > 1000  # one loop steps both
-    assert teleop["counters"]["published"] == teleop["rate"]["cycles"]  # a hand command every cycle
+    # a hand command every cycle once both streams are fresh (the hand's first state may come a
+    # few cycles after the shared loop starts)
+    assert teleop["rate"]["cycles"] - 50 <= teleop["counters"]["published"] <= teleop["rate"]["cycles"]
     with Recording(result.recording) as rec:
         samples = [x for _, m in rec.messages([topics.STATUS]) for x in json.loads(m.data)["latency_samples_ms"]]
         exo_samples = rec.message_counts[topics.EXO_JOINT_STATES]
