@@ -37,6 +37,7 @@ from learning.cpd import RigidCPD, as_points, e_step, initial_sigma2
 from learning.errors import LearningError
 from learning.point_clouds import config_from_toml
 from learning.shape_space import ShapeSpace, farthest_point_subsample
+from learning.visibility import FreeSpace, FreeSpaceConfig, best_yaw
 from scipy.spatial import cKDTree
 
 ROTATIONS = ("yaw", "full", "none")
@@ -63,6 +64,11 @@ class InferenceConfig:
     outlier_volume: the uniform outlier density, "cpd" (1/N, CPD's choice for unit-size sets: in
     metres it makes the outlier term about 1e5 times too small, so ``w`` does nothing) or "model"
     (1 / the bounding-box volume of the model).
+    yaw_search: after the fit, sweep the yaw about the object's axis and refit from the best
+    hypothesis (``learning.visibility.best_yaw``: the view's data term, plus its free space when
+    ``camera_eye_m``, the camera's position in the view's frame [m], is given): objects with parts
+    (a mug's handle) whose yaw a local fit from the upright start cannot find, or that a hidden
+    part leaves free.
     """
 
     rotation: str = "yaw"
@@ -78,6 +84,8 @@ class InferenceConfig:
     start: str = "centroid"
     sigma2_start: str = "nearest"
     outlier_volume: str = "cpd"
+    yaw_search: bool = False
+    camera_eye_m: tuple[float, float, float] | None = None
 
     @classmethod
     def from_toml(cls, path) -> "InferenceConfig":
@@ -227,12 +235,28 @@ def _infer(space: ShapeSpace, observed_m, cfg: InferenceConfig, table_z_m: float
         run = _em(energy, O, p, bounds, cfg)
         if best is None or run[-1] < best[-1]:
             best = run
+    if cfg.yaw_search and cfg.rotation == "yaw":
+        best = _yaw_search(energy, O, O_full, best, bounds, cfg, table_z_m)
     p, it, sigma2, E, converged, _ = best
     x, r, t = energy.split(p)
     R, _ = rotation_and_derivatives(cfg.rotation, r)
     local = Z0_all + np.tensordot(x, B_all, axes=1)  # = space.dense_shape(x), from the basis already built
     return InferenceResult(x.copy(), R, t.copy(), r.copy(), local @ R.T + t, local, it, sigma2, E,
                            time.perf_counter() - t_start, converged)
+
+
+def _yaw_search(energy: _Energy, O, O_full, best, bounds, cfg: InferenceConfig, table_z_m):
+    """The fit refitted from the best yaw hypothesis of :func:`learning.visibility.best_yaw`."""
+    eye = cfg.camera_eye_m
+    free = FreeSpace(O_full, eye if eye is not None else np.zeros(3), table_z_m,
+                     FreeSpaceConfig() if eye is not None else FreeSpaceConfig(weight=0.0))
+    z, _, R, _ = energy.points(best[0])
+    phi, _ = best_yaw(free, z, R, energy.split(best[0])[2])
+    if phi == 0.0:
+        return best
+    p = best[0].copy()
+    p[energy.K] += phi
+    return _em(energy, O, p, bounds, cfg)
 
 
 def _em(energy: _Energy, O: np.ndarray, p: np.ndarray, bounds: list, cfg: InferenceConfig):

@@ -34,6 +34,17 @@ from sim_backend.scene import palm_down_quat_wxyz
 LATENT_DIM = {"sphere": 1, "glass": 2, "mug": 2}
 #: The table top of the MuJoCo scene [m]; the camera's world has its table at z = 0.
 SCENE_TABLE_Z_M = 0.4
+#: Categories whose yaw a part decides (a mug's handle): registration sweeps the yaw and
+#: judges each hypothesis by the view's free space too (``learning.visibility``).
+YAW_SEARCH = ("mug",)
+
+
+def inference_config(category: str, camera) -> InferenceConfig:
+    """The registration settings of a category seen by ``camera`` (a ``DepthCamera``): the
+    defaults, plus the yaw search with the camera's position for :data:`YAW_SEARCH`."""
+    if category in YAW_SEARCH:
+        return InferenceConfig(yaw_search=True, camera_eye_m=tuple(float(v) for v in camera.config.eye_m))
+    return InferenceConfig()
 
 
 @dataclass
@@ -46,6 +57,7 @@ class CategoryData:
     demos: list[Demonstration]
     latents: np.ndarray  # (n_demos, K)
     clouds: list[np.ndarray]  # observed views of the demonstrated objects
+    inference: InferenceConfig = InferenceConfig()
 
 
 def observe(obj, camera, xy_m=(0.0, 0.0), yaw_rad: float = 0.0, random_state=0) -> np.ndarray:
@@ -70,13 +82,14 @@ def build_shape_space(category: str, n_train: int, seed: int, quick: bool, progr
 def collect(category: str, n_train: int, seed: int, out: Path, quick: bool, camera, progress) -> CategoryData:
     """Steps 1-3 for one category."""
     objects, space = build_shape_space(category, n_train, seed, quick, progress.enabled)
+    config = inference_config(category, camera)
     demos, latents, clouds = [], [], []
     for i, obj in enumerate(objects):
         progress.set(f"{category}: teleoperating {obj.name}")
         got = demonstrate(obj, category, out / "recordings" / category, out / "calibration", seed=seed + i)
         if got:
             cloud = observe(obj, camera, random_state=seed * 1000 + i)
-            x = infer_shape(space, cloud, InferenceConfig(), table_z_m=0.0).x
+            x = infer_shape(space, cloud, config, table_z_m=0.0).x
             for d in got:
                 demos.append(d)
                 latents.append(x)
@@ -86,7 +99,7 @@ def collect(category: str, n_train: int, seed: int, out: Path, quick: bool, came
 
         raise ExperimentError(f"{category}: only {len(demos)} of {len(objects)} training objects gave a stable grasp; "
                               "a grasp learner needs at least 2")
-    return CategoryData(category, objects, space, demos, np.array(latents), clouds)
+    return CategoryData(category, objects, space, demos, np.array(latents), clouds, config)
 
 
 def fit_synergy_space(postures, n_components: int = 3) -> SynergySpace:
@@ -106,4 +119,4 @@ def grasp_model(data: CategoryData, synergies: SynergySpace, seed: int, synergy_
     meta = {"n_demonstrations": len(data.demos), "n_training_objects": len(data.objects),
             "synergy_source": synergy_source, "loo_rmse": learner.loo_rmse().tolist(),
             "kernels": learner.kernels()}
-    return GraspModel(data.category, data.space, synergies, learner, frame, InferenceConfig(), meta)
+    return GraspModel(data.category, data.space, synergies, learner, frame, data.inference, meta)
