@@ -64,12 +64,11 @@ class FreeSpace:
         rel = Y - self.eye
         d = np.linalg.norm(rel, axis=1)
         chord = 2.0 * np.sin(c.ray_rad / 2.0)
-        hits = self.tree.query_ball_point(rel / d[:, None], chord)
-        free = np.zeros(len(Y), bool)
-        for i, h in enumerate(hits):
-            if Y[i, 2] < self.table_z + c.table_margin_m:
-                continue
-            free[i] = not h or bool(np.all(self.depth[h] > d[i] + c.depth_m))
+        pairs = cKDTree(rel / d[:, None]).sparse_distance_matrix(self.tree, chord, output_type="ndarray")
+        i, j = pairs["i"], pairs["j"]
+        seen = np.zeros(len(Y), bool)  # a surface on the ray at or before the point: supported or occluded
+        seen[i[self.depth[j] <= d[i] + c.depth_m]] = True
+        free = ~seen & (Y[:, 2] >= self.table_z + c.table_margin_m)
         return free
 
     def score(self, points_m) -> float:
