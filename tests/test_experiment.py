@@ -62,7 +62,8 @@ def test_mugs_have_two_parts_within_their_constraints():
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(2400)  # about a minute on a quiet 2-core machine; far longer when it is shared
+@pytest.mark.timeout(2400)  # about a minute on a quiet 2-core machine; far longer when it is shared (3 demos,
+# 2 test objects, the ablations on the first only)
 def test_quick_experiment_end_to_end_then_infer(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     out = tmp_path / "exp"
@@ -81,7 +82,11 @@ def test_quick_experiment_end_to_end_then_infer(tmp_path):
     assert all(t["outcomes"]["learned"]["failure"] in ("", "collided", "missed", "slipped", "perception", "ik_failed")
                for t in trials)
     assert results["ik"].startswith("learning.synergy_ik") and all(t["ik"].get("ik") == "synergy_ik" for t in trials)
-    assert len(list((out / "recordings" / "sphere").glob("*.mcap"))) == 4  # one recorded session per object
+    assert len(list((out / "recordings" / "sphere").glob("*.mcap"))) == 3  # one recorded session per object
+    assert set(trials[0]["outcomes"]) == {"learned", "learned_no_ik", "mean", "nearest"}  # quick: ablations once
+    assert set(trials[1]["outcomes"]) == {"learned"}
+    held = [t for t in trials if t["outcomes"]["learned"]["success"]]
+    assert all(0.0 < t["outcomes"]["learned"]["margin_n"] <= 30.0 for t in held)  # the margin was measured
     report = (out / "report.md").read_text()
     assert "Lift success" in report and "paper" in report and (out / "synergy_variance.png").stat().st_size > 1000
     # exograsp infer on a view of a novel sphere with the saved model

@@ -26,7 +26,8 @@ def register(subparsers) -> None:
                    help="evaluate on the meshes in this folder (.obj/.stl/.ply, metres, z up, standing on z = 0) "
                         "instead of generated objects; needs exactly one --category")
     p.add_argument("--quick", action="store_true",
-                   help="4 training objects per category, short CPD and a 2 s hold (a minute or two; for tests)")
+                   help="3 training objects per category, short CPD, a 2 s hold, the ablations on the first test "
+                        "object only (a minute or two; for tests)")
     p.add_argument("--ik", choices=("auto", "none", "synergy_ik"), default="auto",
                    help="self-collision correction of the inferred synergies (default: auto = learning.synergy_ik "
                         "when installed)")
@@ -37,7 +38,8 @@ def register(subparsers) -> None:
     p.add_argument("--n-train", type=int, default=0,
                    help="training objects per category (default: the paper's 9 spheres, 16 glasses; 12 mugs)")
     p.add_argument("--ablation-n", type=int, default=0,
-                   help="run the mean/nearest/no-IK ablations on the first N test objects only (default: all)")
+                   help="run the mean/nearest/no-IK ablations on the first N test objects only (default: all; 1 with "
+                        "--quick)")
     p.add_argument("--out", type=Path, default=Path("experiment"), help="output folder (default: experiment/)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line (last line of output)")
     p.add_argument("--merge", action="append", type=Path, metavar="RUN_DIR",

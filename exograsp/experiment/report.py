@@ -154,6 +154,11 @@ def write_report(out: Path, results: dict, data: dict, models: dict, synergies) 
               f"Fitted on {syn['source']}; {syn['n_components']} components kept. Explained variance: 2 components "
               f"{cum[1]:.0%} (paper 78 %), 3 components {cum[2]:.0%} (paper 88 %).", "",
               "![synergy variance](synergy_variance.png)", ""]
+    for c, s in results.get("synergies_per_category", {}).items():  # merged runs, each with its own space
+        cum_c = np.cumsum(s["explained_variance_ratio"])
+        lines += [f"- {c}: fitted on {s['source']}; {s['n_components']} components; 2 components {cum_c[1]:.0%}, "
+                  f"3 components {cum_c[min(2, len(cum_c) - 1)]:.0%}."]
+    lines.append("")
     lines += ["## Shape spaces", ""]
     for c, e in cats.items():
         ev = ", ".join(f"{r:.0%}" for r in e["explained_variance_ratio"])
@@ -211,6 +216,7 @@ def merge_runs(run_dirs, out) -> dict:
                     t["image"] = str(dst)
             merged["categories"][c] = e
             merged["config"]["categories"].append(c)
+            merged.setdefault("synergies_per_category", {})[c] = r["synergies"]
             shutil.copytree(run / "models" / c, out / "models" / c, dirs_exist_ok=True)
             models[c] = GraspModel.load(out / "models" / c)
             data[c] = SimpleNamespace(space=models[c].shape_space)

@@ -1,8 +1,9 @@
 """The whole experiment from scratch: per category training data and model, then the
 evaluation on novel objects, then ``OUT/results.json`` and ``OUT/report.md``.
 
-Sizes: the paper's 9 training spheres and 16 training glasses (12 mugs); ``quick`` uses 4
-training objects per category, shorter CPD runs and a 2 s hold, so a test runs it end to end.
+Sizes: the paper's 9 training spheres and 16 training glasses (12 mugs); ``quick`` uses 3
+training objects per category, shorter CPD runs, a 2 s hold and the ablations on the first test
+object only, so a test runs it end to end.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from sim_backend.objects import MESH_SUFFIXES, load_mesh_object
 
 CATEGORIES = ("sphere", "glass", "mug")
 N_TRAIN = {"sphere": 9, "glass": 16, "mug": 12}
-N_TRAIN_QUICK = 4
+N_TRAIN_QUICK = 3
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,7 @@ class ExperimentConfig:
     "demos": this run's grasp demonstrations; "auto": taxonomy, or demos when quick; or the
     path of a saved ``SynergySpace`` .npz); n_train: training objects per category (0: the
     paper's sizes); ablation_n: run the ablation variants on the first this many test
-    objects only (0: all), the learned grasp on every one."""
+    objects only (0: all; 1 when quick), the learned grasp on every one."""
 
     categories: tuple[str, ...] = ("sphere", "glass")
     n_test: int = 7
@@ -130,6 +131,7 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
     ik, ik_name = resolve_ik(cfg.ik)
     tests = {c: test_objects(c, cfg) for c in cfg.categories}
     n_train = {c: cfg.n_train or (N_TRAIN_QUICK if cfg.quick else N_TRAIN[c]) for c in cfg.categories}
+    ablation_n = cfg.ablation_n or (1 if cfg.quick else 0)
     bar = Progress(sum(n_train.values()) + sum(len(t) for t in tests.values()), progress)
     camera = DepthCamera()
     t_start = time.perf_counter()
@@ -146,7 +148,7 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
             trials[c] = []
             for i, obj in enumerate(tests[c]):
                 bar.set(f"{c}: lifting {obj.name}")
-                variants = evaluate.VARIANTS if not cfg.ablation_n or i < cfg.ablation_n else ("learned",)
+                variants = evaluate.VARIANTS if not ablation_n or i < ablation_n else ("learned",)
                 trial = evaluate.evaluate_object(models[c], obj, camera, rng, ik=ik, lift=lift, variants=variants,
                                                  image_dir=out / "failures", view_seed=10_000 + i)
                 trials[c].append(trial)
