@@ -250,6 +250,8 @@ def render_scene(hand, size=(240, 320)) -> np.ndarray:
         cam = mujoco.MjvCamera()
         target = d.xpos[hand._obj_body] if hand._obj_body is not None else d.xpos[hand._root]
         cam.lookat[:] = 0.5 * (target + d.xpos[hand._root])  # object and hand both in view
+        # an object that fell off the table would put the camera under the table top (a black picture)
+        cam.lookat[2] = max(cam.lookat[2], hand.config.scene.table_top_z_m)
         cam.distance, cam.azimuth, cam.elevation = 0.6, 135.0, -20.0
         renderer.update_scene(d, camera=cam)
         return renderer.render().copy()
