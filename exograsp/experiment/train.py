@@ -13,7 +13,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -57,7 +57,7 @@ class CategoryData:
     demos: list[Demonstration]
     latents: np.ndarray  # (n_demos, K)
     clouds: list[np.ndarray]  # observed views of the demonstrated objects
-    inference: InferenceConfig = InferenceConfig()
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
 
 
 def observe(obj, camera, xy_m=(0.0, 0.0), yaw_rad: float = 0.0, random_state=0) -> np.ndarray:
