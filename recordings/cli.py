@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from recordings.play import add_play_parser
+from recordings.rewrite import add_rewrite_parsers
 
 
 def _handler(func):
@@ -132,6 +133,7 @@ def register(subparsers) -> None:
     add_bus_arguments(p)
     p.set_defaults(func=_handler(_keys))
     add_play_parser(sub, _handler)
+    add_rewrite_parsers(sub, _handler)
     p = sub.add_parser("repair", help="recover a truncated recording into a new valid file")
     p.add_argument("file", type=Path, metavar="FILE.mcap")
     p.add_argument("--out", type=Path, default=None, help="output (default FILE.repaired.mcap; never FILE itself)")

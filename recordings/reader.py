@@ -136,6 +136,11 @@ class Recording:
                 "it was not written by 'exograsp record'"
             )
 
+    @property
+    def mcap_reader(self):
+        """The underlying ``mcap`` seeking reader (raw records: sequences, every channel)."""
+        return self._reader
+
     # -- summary ----------------------------------------------------------------------
     @property
     def session_id(self) -> str:
