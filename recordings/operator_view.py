@@ -111,8 +111,15 @@ class OperatorHand:
         for finger in uhex.FINGERS:
             frame = rr.CoordinateFrame(plane_link(finger, self.kin.config.fingers[finger]))
             stream.log(f"operator/linkage/{finger}", frame, static=True)
+            stream.log(f"operator/linkage/{finger}", rr.LineStrips3D.from_fields(radii=0.0015, colors=[[230, 160, 40]]),
+                       static=True)
             stream.log(f"operator/linkage/{finger}/torque", frame, static=True)
+            stream.log(f"operator/linkage/{finger}/torque", rr.Arrows3D.from_fields(colors=[[220, 50, 50]]),
+                       static=True)
         self._joints: dict[str, tuple[list, list]] = {}
+        #: finger -> (times, strips (4 per row)); finger -> (times, origins, vectors, labels)
+        self._strips: dict[str, tuple[list, list]] = {}
+        self._arrows: dict[str, tuple[list, list, list, list]] = {}
         self._pose_t = -math.inf
         self._tau_t = -math.inf
         self._q14 = None
@@ -129,8 +136,6 @@ class OperatorHand:
             self._linkage(t_s)
 
     def _linkage(self, t_s: float) -> None:
-        rr = self.rr
-        self.stream.set_time("session_time", duration=t_s)
         for finger, fl in zip(uhex.FINGERS, self.kin.fingers):
             try:
                 p = fl.solve(self._q14[self.kin.joint_slices[finger]]).points_m
@@ -139,28 +144,37 @@ class OperatorHand:
             xyz = {k: [float(v[0]), float(v[1]), 0.0] for k, v in p.items()}
             strips = [[xyz["A"], xyz["B"]], [xyz["D1"], xyz["B"], xyz["D2"], xyz["D1"]],
                       [xyz["D1"], xyz["C1"]], [xyz["D2"], xyz["C2"]]]
-            self.stream.log(f"operator/linkage/{finger}", rr.LineStrips3D(strips, radii=0.0015,
-                                                                          colors=[[230, 160, 40]]))
+            t, rows = self._strips.setdefault(finger, ([], []))
+            t.append(t_s)
+            rows.extend(strips)
             self._a = {**getattr(self, "_a", {}), finger: xyz["A"]}
 
     def torques(self, t_s: float, names, tau_nm) -> None:
         if t_s - self._tau_t < self.min_dt_s or not hasattr(self, "_a"):
             return
         self._tau_t = t_s
-        rr = self.rr
-        self.stream.set_time("session_time", duration=t_s)
         tau = dict(zip(names, tau_nm))
         for finger, actuator in zip(uhex.FINGERS, uhex.ACTUATOR_FULL_NAMES):
             if finger in self._a and actuator in tau:
                 value = float(tau[actuator])
-                self.stream.log(f"operator/linkage/{finger}/torque", rr.Arrows3D(
-                    origins=[self._a[finger]], vectors=[[0.0, 0.0, value * ARROW_M_PER_NM]],
-                    labels=[f"{value:+.3f} N m"], colors=[[220, 50, 50]]))
+                t, origins, vectors, labels = self._arrows.setdefault(finger, ([], [], [], []))
+                t.append(t_s)
+                origins.append(self._a[finger])
+                vectors.append([0.0, 0.0, value * ARROW_M_PER_NM])
+                labels.append(f"{value:+.3f} N m")
 
     def flush(self, send) -> None:
-        """Send the buffered joint rows with ``send(entity, t_s, columns)``."""
+        """Send the buffered joint, linkage and torque rows with ``send(entity, t_s, columns)``
+        (one chunk per entity: no per-row log calls)."""
+        rr = self.rr
         for name, (t, v) in self._joints.items():
             joint = self.tree.get_joint_by_name(name)
             if joint is not None and t:
                 send(f"operator/joint_transforms/{name}", t, joint.compute_transform_columns(v, clamp=False))
-        self._joints = {}
+        for finger, (t, strips) in self._strips.items():
+            send(f"operator/linkage/{finger}", t,
+                 rr.LineStrips3D.columns(strips=strips).partition([len(strips) // len(t)] * len(t)))
+        for finger, (t, origins, vectors, labels) in self._arrows.items():
+            send(f"operator/linkage/{finger}/torque", t,
+                 rr.Arrows3D.columns(origins=origins, vectors=vectors, labels=labels))
+        self._joints, self._strips, self._arrows = {}, {}, {}

@@ -17,6 +17,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
+from recordings.chunks import chunk_messages, ordered_chunks
 from recordings.errors import RecordingError
 from recordings.mcap_writer import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, SESSION_METADATA
 from mcap.reader import make_reader
@@ -193,14 +194,25 @@ class Recording:
     def raw_messages(self, topics: Sequence[str] | None = None, start_ns: int | None = None,
                      end_ns: int | None = None) -> Iterator[RawMessage]:
         """Messages in log-time order, bytes as recorded; only ``start_ns <= log_time < end_ns``
-        when given (read chunk by chunk: memory does not grow with the file)."""
+        when given (read chunk by chunk: memory does not grow with the file; non-overlapping
+        chunks through ``recordings.chunks``, else the mcap reader's heap)."""
         try:
             wanted = list(topics) if topics else list(self.channels)  # foreign channels are skipped
             if not wanted:
                 return
-            for schema, channel, message in self._reader.iter_messages(
-                    topics=wanted, starting_at=start_ns, ending_before=end_ns):
-                yield RawMessage(channel.topic, schema.name, message.log_time, message.publish_time, message.data)
+            by_id = {cid: (ch.topic, self.summary.schemas[ch.schema_id].name)
+                     for cid, ch in self.summary.channels.items() if ch.topic in wanted}
+            order = ordered_chunks(self.summary, set(by_id), start_ns, end_ns)
+            if order is None:  # chunks overlap in time: the mcap reader's heap orders them
+                for schema, channel, message in self._reader.iter_messages(
+                        topics=wanted, starting_at=start_ns, ending_before=end_ns):
+                    yield RawMessage(channel.topic, schema.name, message.log_time, message.publish_time, message.data)
+                return
+            ids = set(by_id)
+            for index in order:
+                for log_time, pub_time, cid, _, data in chunk_messages(self._file, index, ids, start_ns, end_ns):
+                    topic, msg_type = by_id[cid]
+                    yield RawMessage(topic, msg_type, log_time, pub_time, data)
         except RecordingError:
             raise
         except Exception as exc:
@@ -219,12 +231,16 @@ class Recording:
         total = sum(counts.values()) if not topics else sum(counts.get(t, 0) for t in topics)
         for raw in tqdm(self.raw_messages(topics, start_ns, end_ns), total=total, desc=progress, unit="msg",
                         disable=None if progress else True, leave=False):
-            try:
-                yield raw, codec.decode(raw.msg_type, raw.data)
-            except Exception as exc:
-                raise RecordingError(
-                    f"{self.path}: message on {raw.topic} at {raw.log_time_ns} ns does not decode: {exc}"
-                ) from exc
+            yield raw, self.decode(raw)
+
+    def decode(self, raw: RawMessage):
+        """``raw`` decoded with ``teleop.bus.codec`` (``RecordingError`` naming it if it does not decode)."""
+        try:
+            return codec.decode(raw.msg_type, raw.data)
+        except Exception as exc:
+            raise RecordingError(
+                f"{self.path}: message on {raw.topic} at {raw.log_time_ns} ns does not decode: {exc}"
+            ) from exc
 
     def verify(self) -> int:
         """Read every chunk, checking its CRC (and that it decompresses); the number of

@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 from urllib.parse import quote
 
+from tqdm import tqdm
+
 from recordings.errors import RecordingError
 from recordings.mcap_writer import URDF_ATTACHMENT, ensure_new_output
 from recordings.reader import Recording
@@ -73,10 +75,11 @@ def log_recording(rec: Recording, stream, progress: bool = False, start=None, en
     except Exception as exc:
         raise RecordingError(f"{rec.path}: the {URDF_ATTACHMENT} attachment is not a usable URDF: {exc}") from exc
     wanted = [t for t in VIEW_TOPICS if t in rec.channels]
-    fed = 0
-    for raw, msg in rec.messages(wanted, "replay" if progress else None, start_ns=start_ns, end_ns=end_ns):
-        if view.wants(raw.topic, raw.log_time_ns):
-            view.feed(raw.topic, raw.log_time_ns, msg)
+    fed, total = 0, sum(rec.message_counts.get(t, 0) for t in wanted)
+    for raw in tqdm(rec.raw_messages(wanted, start_ns, end_ns), total=total, desc="replay", unit="msg",
+                    disable=None if progress else True, leave=False):
+        if view.wants(raw.topic, raw.log_time_ns):  # decimation first: only what is drawn is decoded
+            view.feed(raw.topic, raw.log_time_ns, rec.decode(raw))
             fed += 1
     view.flush()
     joints = sorted(e.removeprefix("hand/joint_transforms/") for e in view.entities
