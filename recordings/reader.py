@@ -142,6 +142,10 @@ class Recording:
         """The underlying ``mcap`` seeking reader (raw records: sequences, every channel)."""
         return self._reader
 
+    def chunk_messages(self, index, channel_ids: set[int], start_ns: int | None = None, end_ns: int | None = None):
+        """``recordings.chunks.chunk_messages`` of the chunk at ``index`` of this file."""
+        return chunk_messages(self._file, index, channel_ids, start_ns, end_ns)
+
     # -- summary ----------------------------------------------------------------------
     @property
     def session_id(self) -> str:

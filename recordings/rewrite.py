@@ -30,6 +30,7 @@ from typing import Sequence
 
 from mcap.writer import CompressionType, Writer
 
+from recordings.chunks import ordered_chunks
 from recordings.errors import RecordingError
 from recordings.mcap_writer import PROFILE, ensure_new_output
 from recordings.reader import Recording
@@ -71,9 +72,9 @@ class _Output:
         self._channels[channel.topic] = (cid, skey)
         return cid
 
-    def message(self, schema, channel, message) -> None:
-        self.writer.add_message(channel_id=self.channel(schema, channel), log_time=message.log_time,
-                                data=message.data, publish_time=message.publish_time, sequence=message.sequence)
+    def message(self, channel_id: int, log_time: int, publish_time: int, sequence: int, data: bytes) -> None:
+        self.writer.add_message(channel_id=channel_id, log_time=log_time, data=data, publish_time=publish_time,
+                                sequence=sequence)
         self.messages += 1
 
     def copy_records(self, reader) -> None:
@@ -123,10 +124,16 @@ def _write(out: Path, force: bool, sources: list[tuple[Recording, object]], topi
     try:
         for _, reader in sources:
             output.copy_records(reader)
-        iterators = [_keyed(k, reader.iter_messages(topics=topics, starting_at=start_ns, ending_before=end_ns))
-                     for k, (_, reader) in enumerate(sources)]
-        for _, (schema, channel, message) in heapq.merge(*iterators, key=lambda item: item[0]):
-            output.message(schema, channel, message)
+        out_ids = {}  # (input, its channel id) -> output channel id
+        for k, (_, reader) in enumerate(sources):
+            summary = reader.get_summary()
+            for cid, ch in summary.channels.items():
+                if topics is None or ch.topic in topics:
+                    out_ids[(k, cid)] = output.channel(summary.schemas.get(ch.schema_id), ch)
+        iterators = [_messages(k, rec, {c for j, c in out_ids if j == k}, start_ns, end_ns)
+                     for k, (rec, _) in enumerate(sources)]
+        for (log_time, k, _), (cid, pub_time, seq, data) in heapq.merge(*iterators, key=lambda item: item[0]):
+            output.message(out_ids[(k, cid)], log_time, pub_time, seq, data)
         return output.close({**derived, "sources": [str(rec.path) for rec, _ in sources],
                              "topics": list(topics) if topics else None,
                              "start_ns": start_ns, "end_ns": end_ns}), output.messages
@@ -135,9 +142,23 @@ def _write(out: Path, force: bool, sources: list[tuple[Recording, object]], topi
         raise
 
 
-def _keyed(k: int, items):
-    for n, (schema, channel, message) in enumerate(items):
-        yield (message.log_time, k, n), (schema, channel, message)
+def _messages(k: int, rec: Recording, channel_ids: set[int], start_ns, end_ns):
+    """``((log_time, k, n), (channel id, publish time, sequence, data))`` of input ``k`` in log-time
+    order: chunk by chunk (``recordings.chunks``) when its chunks do not overlap, else the mcap heap."""
+    reader = rec.mcap_reader
+    summary = reader.get_summary()
+    order = ordered_chunks(summary, channel_ids, start_ns, end_ns)
+    n = 0
+    if order is None:
+        topics = [summary.channels[c].topic for c in channel_ids]
+        for _, channel, m in reader.iter_messages(topics=topics, starting_at=start_ns, ending_before=end_ns):
+            yield (m.log_time, k, n), (m.channel_id, m.publish_time, m.sequence, m.data)
+            n += 1
+        return
+    for index in order:
+        for log_time, pub_time, cid, seq, data in rec.chunk_messages(index, channel_ids, start_ns, end_ns):
+            yield (log_time, k, n), (cid, pub_time, seq, data)
+            n += 1
 
 
 def _open(path) -> tuple[Recording, object]:

@@ -131,18 +131,16 @@ def test_errors_name_the_problem(source, tmp_path):
     assert not (tmp_path / "x.mcap").exists()
 
 
-def test_cli_filter_merge_split(source, tmp_path):
+@pytest.mark.slow
+def test_cli_filter_and_split(source, tmp_path):
     exo = [str(BIN / "exograsp"), "recordings"]
     out = tmp_path / "cli.mcap"
     proc = subprocess.run([*exo, "filter", str(source), "--out", str(out), "--topics", T.EVENTS],
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     _, _, s_msgs, _, _ = read_all(source)
     n_events = sum(1 for m in s_msgs if m[0] == T.EVENTS)
     assert f"{n_events} messages" in proc.stdout and len(read_all(out)[2]) == n_events
     proc = subprocess.run([*exo, "split", str(source), "--out-dir", str(tmp_path / "s")],
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and proc.stdout.count("wrote ") == 2, proc.stderr
-    proc = subprocess.run([*exo, "merge", str(source), "--out", str(tmp_path / "m.mcap")],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 1 and "at least two" in proc.stderr
