@@ -1,8 +1,12 @@
 """``exograsp recordings play``: publish a recording back onto the bus with its original timing.
 
 Message ``i`` is put at ``t0 + (log_time_i - log_time_0) / rate`` on the wall clock
-(``time.perf_counter``), its payload bytes exactly as recorded, on its topic (with the
-topic's QoS); ``--loop`` starts over at the end, ``--topics`` plays only those. The live
+(``time.perf_counter``), its payload bytes exactly as recorded, on its topic; ``--loop``
+starts over at the end, ``--topics`` plays only those. Publishers are lossless (reliable,
+congestion *block*): the loop topics' own QoS (best effort, congestion *drop*, right for
+live state where a newer sample supersedes an older one) lost 35-43 % of a played file under
+load; blocking only delays the player, whose schedule catches up. ``--topic-qos`` keeps the
+topics' QoS (what the live nodes do). The live
 view, the recorder or any bus tool then sees the session as it happened.
 """
 
@@ -20,7 +24,7 @@ from teleop.bus.transport import add_bus_arguments
 
 
 def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics: Sequence[str] | None = None,
-         stop=None) -> int:
+         stop=None, lossless: bool = True) -> int:
     """Publish ``path`` on ``bus`` (module docstring); returns the messages put. ``stop()``
     true ends it (checked between messages)."""
     if not rate > 0:
@@ -45,7 +49,7 @@ def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics
                     time.sleep(delay)
                 pub = publishers.get(raw.topic)
                 if pub is None:
-                    pub = publishers[raw.topic] = bus.publisher(raw.topic)
+                    pub = publishers[raw.topic] = bus.publisher(raw.topic, lossless=lossless)
                 pub.put(raw.data)
                 sent += 1
             if not loop:
@@ -61,6 +65,9 @@ def add_play_parser(sub, handler) -> None:
     p.add_argument("--rate", type=float, default=1.0, help="playback speed (2 = twice as fast; default 1)")
     p.add_argument("--loop", action="store_true", help="start over at the end (Ctrl-C stops)")
     p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC", help="play only these topics")
+    p.add_argument("--topic-qos", action="store_true",
+                   help="publish with each topic's own QoS (loop topics: best effort, congestion drop) instead of "
+                        "lossless (reliable, congestion block: the default)")
     add_bus_arguments(p)
     p.set_defaults(func=handler(_play_cli))
 
@@ -69,7 +76,7 @@ def _play_cli(args: argparse.Namespace) -> int:
     with ZenohBus(bus_config_from_args(args)) as bus:
         time.sleep(1.0)  # let subscribers find the new session before the first message
         try:
-            sent = play(args.file, bus, rate=args.rate, loop=args.loop, topics=args.topics)
+            sent = play(args.file, bus, rate=args.rate, loop=args.loop, topics=args.topics, lossless=not args.topic_qos)
         except KeyboardInterrupt:
             return 130
     print(f"played {sent} messages of {args.file}")

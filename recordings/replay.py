@@ -3,7 +3,8 @@
 The recording is read in log-time order (``Recording.messages``) and every message is fed to
 the same ``View`` as the live view uses, so what is drawn is defined in one place
 (``recordings/view.py`` lists the entities). Memory stays flat: the reader holds one MCAP
-chunk and the view at most ``chunk_rows`` buffered rows. ``start``/``end`` replay part of
+chunk and the view a bounded number of buffered rows (``View``: ``entity_rows`` per entity,
+``chunk_rows`` in all). ``start``/``end`` replay part of
 the recording: seconds from its first message (``"12.5"``) or an episode index (``"e2"``:
 that episode's start for ``start``, its stop for ``end``). Timeline ``session_time`` stays
 seconds from the recording's first message either way.
@@ -57,7 +58,7 @@ def resolve_time(rec: Recording, value: str | float | None, *, end: bool) -> int
 
 
 def log_recording(rec: Recording, stream, progress: bool = False, start=None, end=None,
-                  rate_hz: float | None = None, chunk_rows: int = 20_000) -> dict:
+                  rate_hz: float | None = None, chunk_rows: int = 400_000, entity_rows: int = 8192) -> dict:
     """Stream ``rec`` (optionally its ``[start, end)`` part) to the Rerun ``stream``; returns a
     summary: the entities drawn, hand joints animated, messages fed, episodes."""
     start_ns, end_ns = resolve_time(rec, start, end=False), resolve_time(rec, end, end=True)
@@ -68,7 +69,7 @@ def log_recording(rec: Recording, stream, progress: bool = False, start=None, en
         log.warning("%s has no %s attachment: replay without the hand model", rec.path, URDF_ATTACHMENT)
     try:
         view = View(stream, start_ns=rec.start_ns, urdf=urdf, object_params=rec.metadata_values("object"),
-                    rate_hz=rate_hz, chunk_rows=chunk_rows,
+                    rate_hz=rate_hz, chunk_rows=chunk_rows, entity_rows=entity_rows,
                     operator=OperatorHand(stream) if T.EXO_JOINT_STATES in rec.channels else None)
     except RecordingError:
         raise

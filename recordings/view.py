@@ -2,8 +2,13 @@
 
 ``View.feed(topic, log_time_ns, msg)`` takes one decoded bus message (live: from a bus
 subscriber; replay: from the recording, in log-time order) and buffers what it draws;
-``flush()`` sends the buffers as column chunks (``send_columns``), so memory is bounded by
-``chunk_rows`` and not by the session's length. Timeline ``session_time``: seconds from
+an entity's buffer is sent as one column chunk (``send_columns``) once it holds
+``entity_rows`` rows, and ``flush()`` sends every buffer (also once ``chunk_rows`` rows are
+buffered in all), so memory is bounded by those and not by the session's length. Chunks of
+thousands of rows, not hundreds, matter for a long replay into a file: Rerun's file sink keeps
+a manifest entry per chunk until the end (the .rrd footer), so many small chunks grow memory
+linearly with the session (with 20 000 rows over ~130 entities: ~55 000 chunks, ~230 MB, per
+10 minutes). Timeline ``session_time``: seconds from
 ``start_ns``. With ``rate_hz`` each topic is decimated to at most that rate (events and
 status always pass). Entities (``ENTITIES`` lists the groups):
 
@@ -117,12 +122,13 @@ class View:
     ``urdf``: the SVH URDF text (None: no hand model); ``object_params``: the object metadata."""
 
     def __init__(self, stream, *, start_ns: int, urdf: bytes | None = None, object_params: dict | None = None,
-                 rate_hz: float | None = None, chunk_rows: int = 20_000, operator=None) -> None:
+                 rate_hz: float | None = None, chunk_rows: int = 400_000, entity_rows: int = 8192,
+                 operator=None) -> None:
         import rerun as rr
 
         self.rr, self.stream, self.start_ns = rr, stream, int(start_ns)
         self.min_dt_ns = int(1e9 / rate_hz) if rate_hz else 0
-        self.chunk_rows = chunk_rows
+        self.chunk_rows, self.entity_rows = chunk_rows, entity_rows
         self.entities: set[str] = set()
         self._scalars: dict[str, tuple[list, list]] = {}
         self._joints: dict[str, tuple[list, list]] = {}
@@ -198,6 +204,10 @@ class View:
             t.append(t_s)
             v.append(value)
             self._rows += 1
+            if len(t) >= self.entity_rows:
+                self._send(entity, t, self.rr.Scalars.columns(scalars=np.asarray(v)))
+                self._rows -= len(t)
+                del self._scalars[entity]
 
     def _series(self, base: str, t_s: float, names, values) -> None:
         for name, value in zip(names, values):
@@ -237,6 +247,7 @@ class View:
             self._series("plots/operator/q_rad", t_s, names, pos)
             if self.operator is not None:
                 self.operator.joints(t_s, names, pos)
+                self._rows += len(names)  # the operator's buffered joint rows count towards chunk_rows
 
     def _pose(self, topic: str, t_s: float, msg) -> None:
         entity = "world/object" if topic == T.OBJECT_POSE else "world/wrist"

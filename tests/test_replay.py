@@ -93,6 +93,8 @@ def test_replay_in_small_chunks_equals_one_chunk_and_start_end_cut_it(recording,
     _, whole = rows_of("whole")
     _, chunked = rows_of("chunked", chunk_rows=500)  # many flushes: the same rows
     assert data(chunked) == data(whole)
+    _, per_entity = rows_of("per_entity", entity_rows=7)  # entities sent on their own: the same rows
+    assert data(per_entity) == data(whole)
     with Recording(recording) as rec:
         t0 = rec.start_ns
         cmd_t = rec.joint_states(topics.HAND_COMMANDS).log_time_ns

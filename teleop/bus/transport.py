@@ -215,9 +215,13 @@ class ZenohBus(_BusBase):
         """The underlying ``zenoh.Session`` (for tools that need more than put/subscribe)."""
         return self._session
 
-    def publisher(self, key: str) -> ZenohPublisher:
+    def publisher(self, key: str, *, lossless: bool = False) -> ZenohPublisher:
+        """A publisher with ``key``'s QoS; ``lossless``: reliable with congestion *block* instead
+        (a replay of a recording, where every message matters more than its freshness)."""
         self._check_open()
         z, q = self._zenoh, topics.qos(key)
+        if lossless:
+            q.update(reliable=True, congestion_block=True)
         spec = topics.TOPICS.get(key)
         try:
             pub = self._session.declare_publisher(
@@ -338,7 +342,8 @@ class LocalBus(_BusBase):
         self._routes: dict[str, list[_SafeCallback]] = {}
         self._lock = threading.Lock()
 
-    def publisher(self, key: str) -> LocalPublisher:
+    def publisher(self, key: str, *, lossless: bool = False) -> LocalPublisher:
+        """In-process delivery never drops: ``lossless`` is accepted for the same signature."""
         self._check_open()
         if any(c in key for c in "*$?#"):
             raise BusError(f"cannot publish on a key expression with wildcards: {key!r}")
