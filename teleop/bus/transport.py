@@ -215,13 +215,9 @@ class ZenohBus(_BusBase):
         """The underlying ``zenoh.Session`` (for tools that need more than put/subscribe)."""
         return self._session
 
-    def publisher(self, key: str, *, lossless: bool = False) -> ZenohPublisher:
-        """A publisher with ``key``'s QoS; ``lossless``: reliable with congestion *block* instead
-        (a replay of a recording, where every message matters more than its freshness)."""
+    def publisher(self, key: str, *, lossless: bool = False) -> ZenohPublisher:  # lossless: reliable + block
         self._check_open()
-        z, q = self._zenoh, topics.qos(key)
-        if lossless:
-            q.update(reliable=True, congestion_block=True)
+        z, q = self._zenoh, {**topics.qos(key), **(dict(reliable=True, congestion_block=True) if lossless else {})}
         spec = topics.TOPICS.get(key)
         try:
             pub = self._session.declare_publisher(
@@ -342,8 +338,7 @@ class LocalBus(_BusBase):
         self._routes: dict[str, list[_SafeCallback]] = {}
         self._lock = threading.Lock()
 
-    def publisher(self, key: str, *, lossless: bool = False) -> LocalPublisher:
-        """In-process delivery never drops: ``lossless`` is accepted for the same signature."""
+    def publisher(self, key: str, *, lossless: bool = False) -> LocalPublisher:  # in-process: never drops
         self._check_open()
         if any(c in key for c in "*$?#"):
             raise BusError(f"cannot publish on a key expression with wildcards: {key!r}")
