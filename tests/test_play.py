@@ -13,8 +13,9 @@ from recordings.errors import RecordingError
 from recordings.play import play
 from recordings.reader import Recording
 from recordings.recorder import Recorder
-from teleop.bus import LocalBus
-from tests.test_recorder import META, record_lockstep
+from teleop.bus import BusConfig, LocalBus, ZenohBus
+from teleop.bus import topics as T
+from tests.test_recorder import META, free_port, record_lockstep
 
 
 def test_play_into_a_fresh_recorder_gives_the_same_messages(tmp_path):
@@ -61,3 +62,18 @@ def test_play_rate_loop_and_topics_and_bad_input(tmp_path):
         with pytest.raises(RecordingError, match="rate"):
             play(src, bus, rate=0)
     assert main(["recordings", "play", str(tmp_path / "missing.mcap")]) == 1
+
+
+def test_played_topics_are_published_lossless_on_zenoh():
+    """The loop topics' own QoS drops under congestion (best effort); what play declares is
+    reliable with congestion block, the topic's priority kept."""
+    import zenoh
+
+    with ZenohBus(BusConfig(listen=(f"tcp/127.0.0.1:{free_port()}",))) as bus:
+        own = bus.publisher(T.HAND_CHANNEL_STATES)
+        played = bus.publisher(T.HAND_CHANNEL_STATES, lossless=True)
+        assert own._pub.congestion_control == zenoh.CongestionControl.DROP
+        assert own._pub.reliability == zenoh.Reliability.BEST_EFFORT
+        assert played._pub.congestion_control == zenoh.CongestionControl.BLOCK
+        assert played._pub.reliability == zenoh.Reliability.RELIABLE
+        assert played._pub.priority == own._pub.priority
