@@ -93,7 +93,7 @@ def register(subparsers) -> None:
                    help="abort on the first recording that cannot be exported (default: report it and skip it)")
     p.set_defaults(func=_handler(_export))
 
-    rec = subparsers.add_parser("recordings", help="list, inspect, label, trim and repair recordings")
+    rec = subparsers.add_parser("recordings", help="list, inspect, label, trim, repair, play, filter, merge and split recordings")
     sub = rec.add_subparsers(dest="recordings_command", metavar="ACTION", required=True)
     p = sub.add_parser("ls", help="list the sessions of a folder with their episodes")
     p.add_argument("dir", type=Path, metavar="DIR")
