@@ -74,7 +74,7 @@ class LocalBus(_BusBase):
         self._routes: dict[str, list[_SafeCallback]] = {}
         self._lock = threading.Lock()
 
-    def publisher(self, key: str) -> LocalPublisher:
+    def publisher(self, key: str, *, lossless: bool = False) -> LocalPublisher:  # in-process: never drops
         self._check_open()
         if any(c in key for c in "*$?#"):
             raise BusError(f"cannot publish on a key expression with wildcards: {key!r}")

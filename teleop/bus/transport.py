@@ -214,9 +214,9 @@ class ZenohBus(_BusBase):
         """The underlying ``zenoh.Session`` (for tools that need more than put/subscribe)."""
         return self._session
 
-    def publisher(self, key: str) -> ZenohPublisher:
+    def publisher(self, key: str, *, lossless: bool = False) -> ZenohPublisher:  # lossless: reliable + block
         self._check_open()
-        z, q = self._zenoh, topics.qos(key)
+        z, q = self._zenoh, {**topics.qos(key), **(dict(reliable=True, congestion_block=True) if lossless else {})}
         spec = topics.TOPICS.get(key)
         try:
             pub = self._session.declare_publisher(
