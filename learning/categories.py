@@ -14,8 +14,9 @@ centred on the identity, so the mean-activation instance *is* the canonical mode
   body height, its span), so the handle stays on the wall; width (with the handle) in
   [0.08, 0.15] m, height in [0.07, 0.13] m.
 
-Training and test sets draw from independent streams of one seed
-(``SeedSequence([random_state, 0 | 1])``), so a test set never repeats a training instance.
+Training, test and validation sets draw from independent streams of one seed
+(``SeedSequence([random_state, 0 | 1 | 2])``), so a test set never repeats a training
+instance and settings tuned on the validation stream never saw a test object.
 Users' own models come from :func:`load_category_folder`.
 """
 
@@ -33,6 +34,7 @@ from sim_backend.errors import SimError
 from sim_backend.objects import SimObject, load_mesh_object, make_glass, make_mug, make_sphere
 
 CATEGORIES = ("sphere", "glass", "mug")
+DESIGNS = ("random", "stratified")
 CLOUD_SUFFIXES = (".pcd", ".xyz", ".pts")
 MESH_SUFFIXES = (".obj", ".stl")
 FOLDER_SUFFIXES = CLOUD_SUFFIXES + MESH_SUFFIXES + (".ply",)
@@ -95,20 +97,27 @@ def canonical_model(category: str, cloud_config: ModelCloudConfig | None = None)
 
 
 def generate_instances(category: str, n: int, random_state=0, stream: int = 0,
-                       cloud_config: ModelCloudConfig | None = None) -> tuple[list[SimObject], list[np.ndarray]]:
-    """``n`` generated instances and their model clouds, deterministic for (random_state, stream)."""
+                       cloud_config: ModelCloudConfig | None = None,
+                       design: str = "random") -> tuple[list[SimObject], list[np.ndarray]]:
+    """``n`` generated instances and their model clouds, deterministic for (random_state,
+    stream, design). ``design``: "random" (independent draws from the activation Gaussian) or
+    "stratified" (a Latin hypercube over its quantiles: each activation's n strata covered
+    once, so a small training set spans the category instead of clustering at its mean)."""
     if n < 1:
         raise PointCloudError(f"n must be >= 1, got {n}")
+    if design not in DESIGNS:
+        raise PointCloudError(f"design must be one of {', '.join(DESIGNS)}, got {design!r}")
     generator = category_generator(category)
     base = canonical_object(category)
     rng = np.random.default_rng(np.random.SeedSequence([int(random_state), int(stream)]))
+    strata = generator.latin_hypercube(n, rng) if design == "stratified" else [None] * n
     objects, clouds = [], []
-    kind = "train" if stream == 0 else "test"
+    kind = {0: "train", 2: "val"}.get(int(stream), "test")
     for i in range(n):
         if category == "mug":
-            obj = _sample_mug(generator, rng, f"{category}_{kind}_{i:02d}")
+            obj = _sample_mug(generator, rng, f"{category}_{kind}_{i:02d}", strata[i], n)
         else:
-            _, activations = generator.sample(base.vertices_m, rng)
+            _, activations = generator.sample(base.vertices_m, rng, strata=strata[i], n_strata=n)
             obj = _instance(base, category, generator, activations, f"{category}_{kind}_{i:02d}")
         objects.append(obj)
         clouds.append(model_point_cloud(obj, cloud_config))
@@ -159,10 +168,11 @@ def _mug(activations: dict, name: str) -> SimObject:
     return SimObject(name, "mug", params, obj.vertices_m, obj.faces, obj.mass_kg, obj.friction, obj.collision)
 
 
-def _sample_mug(generator: ObjectGenerator, rng, name: str) -> SimObject:
-    """One mug meeting the generator's constraints (the parts' activations drawn together)."""
+def _sample_mug(generator: ObjectGenerator, rng, name: str, strata: dict | None = None, n_strata: int = 0) -> SimObject:
+    """One mug meeting the generator's constraints (the parts' activations drawn together,
+    within ``strata`` when given)."""
     for _ in range(generator.max_tries):
-        activations = generator.sample_activations(rng)
+        activations = generator.sample_activations(rng, strata, n_strata)
         try:
             obj = _mug(activations, name)
         except SimError:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
+from scipy.stats import norm
 
 from learning.errors import GenerationError
 
@@ -91,9 +92,17 @@ class Part:
             raise GenerationError(f"part {self.name!r}: cov must be a symmetric PSD ({k}, {k}) matrix")
         object.__setattr__(self, "cov", cov)
 
-    def sample(self, rng: np.random.Generator) -> np.ndarray:
-        """Activations (K,) ~ N(mean, cov)."""
-        return rng.multivariate_normal(np.asarray(self.mean, float), self.cov, method="eigh")
+    def sample(self, rng: np.random.Generator, strata: np.ndarray | None = None, n_strata: int = 0) -> np.ndarray:
+        """Activations (K,) ~ N(mean, cov); with ``strata`` (K,) integers in [0, n_strata): drawn
+        within those quantile strata of the standard normal, z_k = Φ⁻¹((strata_k + u_k) / n_strata),
+        u_k ~ U(0, 1), then mean + cov^½ z (a Latin-hypercube design when the strata of n
+        instances are permutations of 0..n-1)."""
+        if strata is None:
+            return rng.multivariate_normal(np.asarray(self.mean, float), self.cov, method="eigh")
+        w, V = np.linalg.eigh(self.cov)
+        root = V * np.sqrt(np.clip(w, 0.0, None))
+        z = norm.ppf((np.asarray(strata, float) + rng.uniform(size=len(self.mean))) / n_strata)
+        return np.asarray(self.mean, float) + root @ z
 
 
 @dataclass(frozen=True)
@@ -133,9 +142,18 @@ class ObjectGenerator:
     max_tries: int = 1000
     rejections_: dict = field(default_factory=dict)
 
-    def sample_activations(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """{part name: activations (K,)} for every part."""
-        return {part.name: part.sample(rng) for part in self.parts}
+    def sample_activations(self, rng: np.random.Generator, strata: dict | None = None,
+                           n_strata: int = 0) -> dict[str, np.ndarray]:
+        """{part name: activations (K,)} for every part (``strata``: {part name: (K,)}, see ``Part.sample``)."""
+        return {part.name: part.sample(rng, None if strata is None else strata[part.name], n_strata)
+                for part in self.parts}
+
+    def latin_hypercube(self, n: int, rng: np.random.Generator) -> list[dict]:
+        """Strata of ``n`` instances, one dict {part name: (K,)} each: every activation's column
+        is a random permutation of 0..n-1, so the n instances cover each activation's n
+        quantile strata once (a Latin hypercube over the activation Gaussian)."""
+        perms = {part.name: np.stack([rng.permutation(n) for _ in part.mean], axis=1) for part in self.parts}
+        return [{name: p[i] for name, p in perms.items()} for i in range(n)]
 
     def apply(self, points: np.ndarray, activations: dict, labels: np.ndarray | None = None,
               reference: np.ndarray | None = None, reference_labels: np.ndarray | None = None) -> np.ndarray:
@@ -159,11 +177,13 @@ class ObjectGenerator:
             out[mask] = p
         return out
 
-    def sample(self, points: np.ndarray, random_state=None, labels=None) -> tuple[np.ndarray, dict]:
-        """One accepted instance: (points (N, 3), activations); GenerationError after ``max_tries``."""
+    def sample(self, points: np.ndarray, random_state=None, labels=None, strata: dict | None = None,
+               n_strata: int = 0) -> tuple[np.ndarray, dict]:
+        """One accepted instance: (points (N, 3), activations), within ``strata`` when given
+        (a rejected draw is redrawn in the same strata); GenerationError after ``max_tries``."""
         rng = np.random.default_rng(random_state)
         for _ in range(self.max_tries):
-            activations = self.sample_activations(rng)
+            activations = self.sample_activations(rng, strata, n_strata)
             try:
                 generated = self.apply(points, activations, labels)
             except GenerationError:

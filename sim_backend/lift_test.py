@@ -7,8 +7,8 @@ One trial, in lockstep at ``period_s`` per cycle with the SVH's position-current
    ``clearance_m`` above the pre-grasp wrist pose (palm down);
 2. approach: the wrist descends to the pre-grasp pose (``approach_s``);
 3. move in until contact: it keeps descending at ``move_in_speed_m_s`` until the hand pushes
-   on the object with more than ``contact_force_n``, then ``press_m`` further (at most
-   ``max_move_in_m`` in all);
+   on the object with more than ``contact_force_n``, then ``press_m`` further or until it
+   pushes with ``press_force_n`` (at most ``max_move_in_m`` in all);
 4. close: the channel targets move from 0 to the grasp (``targets_rad`` + ``squeeze_rad`` on
    the flexion channels: the cascade then presses with its current limit where the fingers
    meet the object) along ``plan_close``'s samples (a linear ramp over ``close_s`` without
@@ -53,6 +53,7 @@ class LiftConfig:
     max_move_in_m: float = 0.04
     contact_force_n: float = 1.0
     press_m: float = 0.008
+    press_force_n: float = 5.0
     close_s: float = 0.8
     settle_s: float = 0.4
     squeeze_rad: float = 0.3
@@ -187,7 +188,8 @@ def _run(hand, probe: _Probe, c: LiftConfig, start, wrist, quat, pre, grasp, pla
     while move_in < c.max_move_in_m:
         if contact_at is None and probe.object_force() >= c.contact_force_n:
             contact_at = move_in
-        if contact_at is not None and move_in >= contact_at + c.press_m:
+        if contact_at is not None and (move_in >= contact_at + c.press_m
+                                       or probe.object_force() >= c.press_force_n):
             break
         move_in += c.move_in_speed_m_s * dt
         z = wrist - [0.0, 0.0, move_in]

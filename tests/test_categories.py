@@ -7,6 +7,7 @@ import pytest
 
 from learning.categories import (
     canonical_model,
+    generate_instances,
     glass_test_set,
     glass_training_set,
     load_category_folder,
@@ -134,3 +135,23 @@ def test_unreadable_empty_and_missing(tmp_path):
     (tmp_path / "empty.obj").write_text("")
     with pytest.raises(PointCloudError, match="empty.obj"):
         load_category_folder(tmp_path)
+
+
+def test_a_stratified_training_set_spans_the_category_and_streams_stay_apart():
+    """9 stratified spheres: one radius per ninth of the size distribution (radius = 0.04 m ×
+    scale, scale ~ N(1, 0.2²)), so the smallest is below the 1/9 quantile and the largest above
+    8/9; the validation stream is neither the training nor the test stream."""
+    from scipy.stats import norm
+
+    objs, _ = generate_instances("sphere", 9, 0, 0, design="stratified")
+    r = np.sort([o.params["radius_m"] for o in objs])
+    q = np.floor(norm.cdf((r / 0.04 - 1.0) / 0.2) * 9).astype(int)
+    assert sorted(q) == list(range(9))
+    assert r[0] < 0.04 * (1 + 0.2 * norm.ppf(1 / 9)) < 0.04 * (1 + 0.2 * norm.ppf(8 / 9)) < r[-1]
+    val, _ = generate_instances("sphere", 3, 0, 2)
+    test, _ = generate_instances("sphere", 3, 0, 1)
+    assert [o.name for o in val] == ["sphere_val_00", "sphere_val_01", "sphere_val_02"]
+    radii = {round(o.params["radius_m"], 9) for o in objs} | {round(o.params["radius_m"], 9) for o in test}
+    assert not radii & {round(o.params["radius_m"], 9) for o in val}
+    with pytest.raises(PointCloudError, match="design"):
+        generate_instances("sphere", 3, 0, 0, design="grid")

@@ -47,6 +47,11 @@ def test_bad_options_are_clear_errors(tmp_path):
         run_experiment(ExperimentConfig(categories=("cup",), out=str(tmp_path)))
     with pytest.raises(ExperimentError, match="exactly one --category"):
         run_experiment(ExperimentConfig(categories=("sphere", "glass"), test_meshes=str(tmp_path), out=str(tmp_path)))
+    with pytest.raises(ExperimentError, match="--jobs"):
+        run_experiment(ExperimentConfig(categories=("sphere",), jobs=0, out=str(tmp_path)))
+    with pytest.raises(ExperimentError, match="--validation"):
+        run_experiment(ExperimentConfig(categories=("sphere",), validation=True, test_meshes=str(tmp_path),
+                                        out=str(tmp_path)))
 
 
 def test_mugs_have_two_parts_within_their_constraints():
@@ -68,8 +73,8 @@ def test_quick_experiment_end_to_end_then_infer(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     out = tmp_path / "exp"
     run = subprocess.run([sys.executable, "-m", "exograsp", "experiment", "--category", "sphere", "--quick",
-                          "--n-test", "2", "--out", str(out), "--json"], capture_output=True, text=True, env=env,
-                         timeout=2000)
+                          "--n-test", "2", "--jobs", "2", "--out", str(out), "--json"], capture_output=True, text=True,
+                         env=env, timeout=2000)
     assert run.returncode == 0, run.stderr[-2000:]
     summary = json.loads(run.stdout.strip().splitlines()[-1])
     sphere = summary["categories"]["sphere"]
@@ -87,6 +92,22 @@ def test_quick_experiment_end_to_end_then_infer(tmp_path):
     assert set(trials[1]["outcomes"]) == {"learned"}
     held = [t for t in trials if t["outcomes"]["learned"]["success"]]
     assert all(0.0 < t["outcomes"]["learned"]["margin_n"] <= 30.0 for t in held)  # the margin was measured
+    # the same trials in this process, one at a time: the results do not depend on --jobs
+    import shutil
+
+    from exograsp.experiment.run import Progress, evaluate_category, test_objects
+    from sim_backend.lift_test import LiftConfig
+
+    serial_out = tmp_path / "serial"
+    shutil.copytree(out / "models", serial_out / "models")
+    cfg = ExperimentConfig(categories=("sphere",), n_test=2, quick=True, out=str(serial_out), jobs=1)
+    serial = evaluate_category("sphere", test_objects("sphere", cfg), cfg, LiftConfig(margin=True, hold_s=2.0),
+                               serial_out, Progress(2, False))
+    for t, s in zip(trials, serial):
+        assert t["pose"] == s.pose and set(t["outcomes"]) == set(s.outcomes)
+        for v, o in t["outcomes"].items():
+            assert (o["success"], o["failure"], o["lift_m"]) == (s.outcomes[v]["success"], s.outcomes[v]["failure"],
+                                                                 s.outcomes[v]["lift_m"]), v
     report = (out / "report.md").read_text()
     assert "Lift success" in report and "paper" in report and (out / "synergy_variance.png").stat().st_size > 1000
     # exograsp infer on a view of a novel sphere with the saved model

@@ -172,3 +172,24 @@ def test_projective_operations_keep_lines_straight(op, t, a, b):
     d = out - out[0]
     scale = max(np.linalg.norm(d, axis=1).max(), 1e-12)
     assert np.linalg.svd(d / scale, compute_uv=False)[1] < 1e-9  # rank 1: collinear
+
+
+def test_latin_hypercube_covers_every_quantile_stratum_once():
+    """n instances of a stratified design: each activation has exactly one draw in each of its n
+    quantile strata (checked with the Gaussian's own CDF, independent of the sampler), with the
+    configured correlation respected through cov^1/2; random draws cluster (fail the check)."""
+    from scipy.stats import norm
+
+    cov = np.diag([0.04, 0.01])
+    part = Part("object", ("scale_x", "scale_y"), (1.0, 1.2), cov)
+    gen = ObjectGenerator([part])
+    rng = np.random.default_rng(3)
+    n = 12
+    draws = np.array([gen.sample_activations(rng, s, n)["object"] for s in gen.latin_hypercube(n, rng)])
+    strata = np.floor(norm.cdf((draws - [1.0, 1.2]) / np.sqrt(np.diag(cov))) * n).astype(int)
+    for k in range(2):
+        assert sorted(strata[:, k]) == list(range(n))
+    random = np.array([part.sample(np.random.default_rng(5)) for _ in range(1)] +
+                      [part.sample(rng) for _ in range(n - 1)])
+    rs = np.floor(norm.cdf((random - [1.0, 1.2]) / np.sqrt(np.diag(cov))) * n).astype(int)
+    assert any(sorted(rs[:, k]) != list(range(n)) for k in range(2))  # the check can fail

@@ -40,6 +40,16 @@ def register(subparsers) -> None:
     p.add_argument("--ablation-n", type=int, default=0,
                    help="run the mean/nearest/no-IK ablations on the first N test objects only (default: all; 1 with "
                         "--quick)")
+    p.add_argument("--jobs", "-j", type=int, default=1,
+                   help="test objects lift-tested at a time, each in its own process (default: 1; the results "
+                        "do not depend on it)")
+    p.add_argument("--validation", action="store_true",
+                   help="evaluate on the validation objects and poses (a stream neither training nor test) "
+                        "instead of the test objects: for tuning settings without looking at the test set")
+    p.add_argument("--training-design", choices=("stratified", "random"), default="stratified",
+                   help="how training objects are drawn: a Latin hypercube over the category's size/shape "
+                        "quantiles, so few objects span the category, or independent random draws like the test "
+                        "objects (default: stratified)")
     p.add_argument("--out", type=Path, default=Path("experiment"), help="output folder (default: experiment/)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line (last line of output)")
     p.add_argument("--merge", action="append", type=Path, metavar="RUN_DIR",
@@ -70,7 +80,8 @@ def _cmd_experiment(args) -> int:
     cfg = ExperimentConfig(categories=tuple(args.category or ("sphere", "glass")), n_test=args.n_test,
                            seed=args.seed, test_meshes=str(args.test_meshes or ""), quick=args.quick,
                            out=str(args.out), ik=args.ik, synergies=args.synergies,
-                           n_train=args.n_train, ablation_n=args.ablation_n)
+                           n_train=args.n_train, ablation_n=args.ablation_n, jobs=args.jobs,
+                           validation=args.validation, training_design=args.training_design)
     try:
         if args.merge:
             from exograsp.experiment.report import merge_runs

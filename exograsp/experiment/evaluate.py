@@ -45,13 +45,21 @@ class Trial:
     image: str = ""
 
 
-def evaluate_object(model, obj, camera, rng, ik=None, variants=VARIANTS, lift: LiftConfig | None = None,
-                    image_dir: Path | None = None, xy_range_m: float = 0.05, view_seed: int = 0) -> Trial:
-    """Infer and lift-test one novel object (see the module docstring)."""
+def draw_poses(rng, n: int, xy_range_m: float = 0.05) -> list[dict]:
+    """``n`` random table poses, in order: xy uniform in ±``xy_range_m``, yaw uniform in [-π, π)."""
 
-    xy = rng.uniform(-xy_range_m, xy_range_m, 2)
-    yaw = float(rng.uniform(-np.pi, np.pi))
-    pose = {"xy_m": xy.tolist(), "yaw_rad": yaw}
+    poses = []
+    for _ in range(n):
+        xy = rng.uniform(-xy_range_m, xy_range_m, 2)
+        poses.append({"xy_m": xy.tolist(), "yaw_rad": float(rng.uniform(-np.pi, np.pi))})
+    return poses
+
+
+def evaluate_object(model, obj, camera, pose: dict, ik=None, variants=VARIANTS, lift: LiftConfig | None = None,
+                    image_dir: Path | None = None, view_seed: int = 0) -> Trial:
+    """Infer and lift-test one novel object at ``pose`` (from ``draw_poses``; see the module docstring)."""
+
+    xy, yaw = np.asarray(pose["xy_m"], float), float(pose["yaw_rad"])
     lift = lift or LiftConfig(margin=True)
     try:
         cloud = observe(obj, camera, xy, yaw, random_state=view_seed)

@@ -9,8 +9,10 @@ object only, so a test runs it end to end.
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -23,7 +25,7 @@ from exograsp.experiment.errors import ExperimentError
 from exograsp.experiment.evaluate import VARIANTS
 from exograsp.experiment.report import write_report
 from learning.categories import generate_instances
-from learning.grasp_inference import SelfCollisionIK
+from learning.grasp_inference import GraspModel, SelfCollisionIK
 from learning.synergies import SynergySpace
 from sim_backend.depth_camera import DepthCamera
 from sim_backend.errors import SimError
@@ -33,6 +35,9 @@ from sim_backend.objects import MESH_SUFFIXES, load_mesh_object
 CATEGORIES = ("sphere", "glass", "mug")
 N_TRAIN = {"sphere": 9, "glass": 16, "mug": 12}
 N_TRAIN_QUICK = 3
+#: Object streams of ``generate_instances`` (0 is training) and pose streams of the evaluation.
+TEST_STREAM, VALIDATION_STREAM = 1, 2
+TEST_POSE_STREAM, VALIDATION_POSE_STREAM = 2, 3
 
 
 @dataclass(frozen=True)
@@ -56,6 +61,9 @@ class ExperimentConfig:
     synergies: str = "auto"
     n_train: int = 0
     ablation_n: int = 0
+    jobs: int = 1
+    validation: bool = False
+    training_design: str = "stratified"
 
 
 class Progress:
@@ -92,7 +100,7 @@ def test_objects(category: str, cfg: ExperimentConfig) -> list:
     if cfg.test_meshes:
         return load_test_meshes(cfg.test_meshes, category)
 
-    return generate_instances(category, cfg.n_test, cfg.seed, 1)[0]
+    return generate_instances(category, cfg.n_test, cfg.seed, VALIDATION_STREAM if cfg.validation else TEST_STREAM)[0]
 
 
 def load_test_meshes(folder, category: str) -> list:
@@ -125,36 +133,27 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
         raise ExperimentError("--test-meshes evaluates one category: give exactly one --category")
     if cfg.n_test < 1:
         raise ExperimentError(f"--n-test must be >= 1, got {cfg.n_test}")
+    if cfg.jobs < 1:
+        raise ExperimentError(f"--jobs must be >= 1, got {cfg.jobs}")
+    if cfg.validation and cfg.test_meshes:
+        raise ExperimentError("--validation evaluates on generated validation objects: not with --test-meshes")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "trials.jsonl").unlink(missing_ok=True)
-    ik, ik_name = resolve_ik(cfg.ik)
+    _, ik_name = resolve_ik(cfg.ik)
     tests = {c: test_objects(c, cfg) for c in cfg.categories}
     n_train = {c: cfg.n_train or (N_TRAIN_QUICK if cfg.quick else N_TRAIN[c]) for c in cfg.categories}
-    ablation_n = cfg.ablation_n or (1 if cfg.quick else 0)
     bar = Progress(sum(n_train.values()) + sum(len(t) for t in tests.values()), progress)
     camera = DepthCamera()
     t_start = time.perf_counter()
     try:
-        data = {c: train.collect(c, n_train[c], cfg.seed, out, cfg.quick, camera, bar) for c in cfg.categories}
+        data = {c: train.collect(c, n_train[c], cfg.seed, out, cfg.quick, camera, bar, cfg.training_design) for c in cfg.categories}
         synergies, source = _synergy_space(cfg, data, out)
         models = {c: train.grasp_model(data[c], synergies, cfg.seed, source) for c in cfg.categories}
         for c, m in models.items():
             m.save(out / "models" / c)
         lift = LiftConfig(margin=True, hold_s=2.0 if cfg.quick else 10.0)
-        trials = {}
-        for c in cfg.categories:
-            rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2, CATEGORIES.index(c)]))
-            trials[c] = []
-            for i, obj in enumerate(tests[c]):
-                bar.set(f"{c}: lifting {obj.name}")
-                variants = evaluate.VARIANTS if not ablation_n or i < ablation_n else ("learned",)
-                trial = evaluate.evaluate_object(models[c], obj, camera, rng, ik=ik, lift=lift, variants=variants,
-                                                 image_dir=out / "failures", view_seed=10_000 + i)
-                trials[c].append(trial)
-                with open(out / "trials.jsonl", "a") as f:  # progress on disk, one line per object
-                    f.write(json.dumps({"category": c, **asdict(trial)}, default=_json) + "\n")
-                bar.step()
+        trials = {c: evaluate_category(c, tests[c], cfg, lift, out, bar) for c in cfg.categories}
     finally:
         bar.close()
     results = summarise(cfg, data, models, synergies, trials, ik_name, source, time.perf_counter() - t_start)
@@ -163,6 +162,53 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
 
     write_report(out, results, data, models, synergies)
     return results
+
+
+def evaluate_category(category: str, objects: list, cfg: ExperimentConfig, lift: LiftConfig, out: Path,
+                      bar: Progress) -> list:
+    """Lift-test ``objects`` with the saved model ``out/models/<category>``, ``cfg.jobs``
+    objects at a time (each in a worker process); the poses are drawn in order first, so the
+    trials do not depend on the number of jobs. Appends each trial to ``out/trials.jsonl``."""
+
+    stream = VALIDATION_POSE_STREAM if cfg.validation else TEST_POSE_STREAM
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, stream, CATEGORIES.index(category)]))
+    poses = evaluate.draw_poses(rng, len(objects))
+    ablation_n = cfg.ablation_n or (1 if cfg.quick else 0)
+    jobs = [(str(out / "models" / category), obj, poses[i], cfg.ik,
+             evaluate.VARIANTS if not ablation_n or i < ablation_n else ("learned",), lift,
+             str(out / "failures"), 10_000 + i) for i, obj in enumerate(objects)]
+    trials: list = [None] * len(jobs)
+
+    def done(i: int, trial) -> None:
+        trials[i] = trial
+        with open(out / "trials.jsonl", "a") as f:  # progress on disk, one line per object
+            f.write(json.dumps({"category": category, **asdict(trial)}, default=_json) + "\n")
+        bar.set(f"{category}: lifted {trial.name}")
+        bar.step()
+
+    if cfg.jobs <= 1:
+        for i, job in enumerate(jobs):
+            done(i, _evaluate_job(*job))
+        return trials
+    with ProcessPoolExecutor(max_workers=cfg.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(_evaluate_job, *job): i for i, job in enumerate(jobs)}
+        for fut in as_completed(futures):
+            done(futures[fut], fut.result())
+    return trials
+
+
+_MODELS: dict = {}
+
+
+def _evaluate_job(model_dir: str, obj, pose: dict, ik_name: str, variants, lift, image_dir: str, view_seed: int):
+    """One test object's trial (in a worker process or in this one); the model is loaded once per process."""
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    if model_dir not in _MODELS:
+        _MODELS[model_dir] = GraspModel.load(model_dir)
+    ik, _ = resolve_ik(ik_name)
+    return evaluate.evaluate_object(_MODELS[model_dir], obj, DepthCamera(), pose, ik=ik, lift=lift,
+                                    variants=variants, image_dir=Path(image_dir), view_seed=view_seed)
 
 
 def _synergy_space(cfg: ExperimentConfig, data: dict, out: Path):

@@ -67,10 +67,12 @@ def observe(obj, camera, xy_m=(0.0, 0.0), yaw_rad: float = 0.0, random_state=0) 
     return observed_cloud(frame, random_state=random_state)
 
 
-def build_shape_space(category: str, n_train: int, seed: int, quick: bool, progress: bool):
-    """(training objects, fitted ShapeSpace) of a category."""
+def build_shape_space(category: str, n_train: int, seed: int, quick: bool, progress: bool,
+                      design: str = "stratified"):
+    """(training objects, fitted ShapeSpace) of a category; ``design``: how the training
+    objects are drawn (``learning.categories.generate_instances``)."""
 
-    objects, clouds = generate_instances(category, n_train, seed, 0)
+    objects, clouds = generate_instances(category, n_train, seed, 0, design=design)
     _, canonical = canonical_model(category)
     cfg = ShapeSpaceConfig(latent_dim=LATENT_DIM[category], random_state=seed,
                            max_iterations=60 if quick else 200, training_points=800 if quick else 1500)
@@ -79,9 +81,10 @@ def build_shape_space(category: str, n_train: int, seed: int, quick: bool, progr
     return objects, space
 
 
-def collect(category: str, n_train: int, seed: int, out: Path, quick: bool, camera, progress) -> CategoryData:
+def collect(category: str, n_train: int, seed: int, out: Path, quick: bool, camera, progress,
+            design: str = "stratified") -> CategoryData:
     """Steps 1-3 for one category."""
-    objects, space = build_shape_space(category, n_train, seed, quick, progress.enabled)
+    objects, space = build_shape_space(category, n_train, seed, quick, progress.enabled, design)
     config = inference_config(category, camera)
     demos, latents, clouds = [], [], []
     for i, obj in enumerate(objects):
