@@ -30,7 +30,7 @@ from sim_backend.svh_model import urdf_path
 from sim_backend.virtual_operator import VirtualOperator
 
 #: The operator's program per category (``sim_backend/postures/programs``).
-PROGRAM_FOR_CATEGORY = {"sphere": "power_sphere", "glass": "glass_wrap", "mug": "mug_wrap"}
+PROGRAM_FOR_CATEGORY = {"sphere": "power_sphere_firm", "glass": "glass_wrap", "mug": "mug_wrap"}
 #: The wrist's grasp offset per category in the hand frame [m] (see ``sim_scenario``).
 OFFSET_FOR_CATEGORY = {"sphere": sim_scenario.GRASP_OFFSET_FOR_OBJECT["sphere"], "glass": (0.0, 0.0, 0.0),
                        "mug": (0.0, 0.0, 0.0)}
