@@ -33,8 +33,8 @@ def register(subparsers) -> None:
                         "when installed)")
     p.add_argument("--synergies", default="auto", metavar="auto|taxonomy|demos|FILE.npz",
                    help="fit the synergy space on the operator's taxonomy session (the paper's 31 postures), on "
-                        "this run's grasp demonstrations, or load a saved one (default: auto = taxonomy, demos "
-                        "with --quick)")
+                        "this run's grasp demonstrations, or load a saved one (default: auto = demos, which lifted "
+                        "more validation objects)")
     p.add_argument("--n-train", type=int, default=0,
                    help="training objects per category (default: the paper's 9 spheres, 16 glasses; 12 mugs)")
     p.add_argument("--ablation-n", type=int, default=0,

@@ -46,7 +46,8 @@ class ExperimentConfig:
     user's meshes, one category); quick; out folder; ik ("auto": the synergy IK when
     installed, "none"); synergies: what the synergy space is fitted on ("taxonomy": the
     operator's taxonomy session, the paper's 26 Feix grasps + 5 open configurations;
-    "demos": this run's grasp demonstrations; "auto": taxonomy, or demos when quick; or the
+    "demos": this run's grasp demonstrations; "auto": demos (on the validation stream the
+    taxonomy space lifted 14/30 glasses, the demonstrations' 30/30); or the
     path of a saved ``SynergySpace`` .npz); n_train: training objects per category (0: the
     paper's sizes); ablation_n: run the ablation variants on the first this many test
     objects only (0: all; 1 when quick), the learned grasp on every one."""
@@ -214,7 +215,7 @@ def _evaluate_job(model_dir: str, obj, pose: dict, ik_name: str, variants, lift,
 def _synergy_space(cfg: ExperimentConfig, data: dict, out: Path):
     """(SynergySpace, a sentence saying what it was fitted on)."""
 
-    which = cfg.synergies if cfg.synergies != "auto" else ("demos" if cfg.quick else "taxonomy")
+    which = cfg.synergies if cfg.synergies != "auto" else "demos"
     if which.endswith(".npz"):
 
         space = SynergySpace.load(which)
