@@ -36,6 +36,8 @@ def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics
         if unknown:
             raise RecordingError(f"{rec.path}: topics not recorded: {', '.join(unknown)}; recorded: "
                                  f"{', '.join(rec.channels)}")
+        for topic in topics or rec.channels:  # declared before the clock starts: none is declared mid-schedule
+            publishers[topic] = bus.publisher(topic, lossless=lossless)
         while True:
             first_ns, t0 = None, time.perf_counter()
             for raw in rec.raw_messages(list(topics) if topics else None):
