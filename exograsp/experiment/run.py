@@ -198,17 +198,21 @@ def evaluate_category(category: str, objects: list, cfg: ExperimentConfig, lift:
     return trials
 
 
-_MODELS: dict = {}
+_MODELS: dict = {}  # per process: model folder -> GraspModel
+_STAGES: dict = {}  # per process: ik name -> (IK stage, DepthCamera)
 
 
 def _evaluate_job(model_dir: str, obj, pose: dict, ik_name: str, variants, lift, image_dir: str, view_seed: int):
-    """One test object's trial (in a worker process or in this one); the model is loaded once per process."""
+    """One test object's trial (in a worker process or in this one); the model, the IK stage
+    and the camera are made once per process."""
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     if model_dir not in _MODELS:
         _MODELS[model_dir] = GraspModel.load(model_dir)
-    ik, _ = resolve_ik(ik_name)
-    return evaluate.evaluate_object(_MODELS[model_dir], obj, DepthCamera(), pose, ik=ik, lift=lift,
+    if ik_name not in _STAGES:
+        _STAGES[ik_name] = (resolve_ik(ik_name)[0], DepthCamera())
+    ik, camera = _STAGES[ik_name]
+    return evaluate.evaluate_object(_MODELS[model_dir], obj, camera, pose, ik=ik, lift=lift,
                                     variants=variants, image_dir=Path(image_dir), view_seed=view_seed)
 
 
