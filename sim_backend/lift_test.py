@@ -9,10 +9,11 @@ One trial, in lockstep at ``period_s`` per cycle with the SVH's position-current
 3. move in until contact: it keeps descending at ``move_in_speed_m_s`` until the hand pushes
    on the object with more than ``contact_force_n``, then ``press_m`` further or until it
    pushes with ``press_force_n`` (at most ``max_move_in_m`` in all);
-4. close: the channel targets move from 0 to the grasp (``targets_rad`` + ``squeeze_rad`` on
-   the flexion channels: the cascade then presses with its current limit where the fingers
-   meet the object) along ``plan_close``'s samples (a linear ramp over ``close_s`` without
-   one), then ``settle_s``;
+4. close: the channel targets move from 0 to the grasp (``targets_rad`` +
+   ``squeeze_rad`` on the flexion channels and ``opposition_squeeze_rad`` on the thumb's
+   opposition: the cascade then presses with its current limit where the fingers and the
+   thumb meet the object) along ``plan_close``'s samples (a linear ramp over ``close_s``
+   without one), then ``settle_s``;
 5. lift the wrist 10 cm (``lift_m``) in ``lift_s``; hold ``hold_s`` (10 s).
 
 Success: after the hold, the object is still ``≥ lift_m / 2`` above its rest height and
@@ -40,6 +41,7 @@ from sim_backend.sim_hand import SimHand, SimHandConfig
 FAILURES = ("collided", "missed", "slipped")  # the experiment adds "ik_failed" and "perception"
 #: Channels that flex (close onto the object); the others (opposition, spread) shape the hand.
 FLEXION_CHANNELS = np.array([0, 2, 3, 4, 5, 6, 7])
+OPPOSITION_CHANNEL = 1
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,7 @@ class LiftConfig:
     close_s: float = 0.8
     settle_s: float = 0.4
     squeeze_rad: float = 0.3
+    opposition_squeeze_rad: float = 0.3
     lift_m: float = 0.10
     lift_s: float = 1.0
     hold_s: float = 10.0
@@ -81,6 +84,15 @@ class LiftResult:
     sim_s: float
     n_warnings: int
     image: np.ndarray | None = None
+
+
+def squeeze_rad(c: LiftConfig) -> np.ndarray:
+    """What the close adds to the grasp's targets per channel (9,) [rad]: ``squeeze_rad`` on
+    the flexion channels, ``opposition_squeeze_rad`` on the thumb's opposition, 0 on the spread."""
+    add = np.zeros(svh.N_CHANNELS)
+    add[FLEXION_CHANNELS] = c.squeeze_rad
+    add[OPPOSITION_CHANNEL] = c.opposition_squeeze_rad
+    return add
 
 
 def yaw_quat_wxyz(yaw_rad: float) -> np.ndarray:
@@ -113,8 +125,7 @@ def lift_trial(obj, object_pos_m, object_yaw_rad: float, wrist_pos_m, wrist_quat
     try:
         hand.home()
         hand.place_object(pos, yaw_quat_wxyz(object_yaw_rad))
-        grasp = np.clip(targets + np.where(np.isin(np.arange(9), FLEXION_CHANNELS), c.squeeze_rad, 0.0),
-                        svh.CHANNEL_LOWER_RAD, svh.CHANNEL_UPPER_RAD)
+        grasp = np.clip(targets + squeeze_rad(c), svh.CHANNEL_LOWER_RAD, svh.CHANNEL_UPPER_RAD)
         pre = np.zeros(svh.N_CHANNELS)
         probe = _Probe(hand)
         result = _run(hand, probe, c, start, wrist, quat, pre, grasp, plan_close)

@@ -5,7 +5,7 @@ import pytest
 
 from sim_backend import cli as sim_cli
 from sim_backend.errors import SimError
-from sim_backend.lift_test import LiftConfig, lift_trial
+from sim_backend.lift_test import LiftConfig, lift_trial, squeeze_rad
 from sim_backend.objects import make_mug, make_sphere
 from sim_backend.scene import palm_down_quat_wxyz
 
@@ -43,3 +43,10 @@ def test_the_mug_is_lifted_at_its_body_whatever_the_handle_direction():
     r = lift_trial(obj, (0.02, -0.01, 0.4), 1.2, w + [0.02, -0.01, 0.0], palm_down_quat_wxyz(),
                    0.7 * sim_cli.GRASP_TARGET_RAD, QUICK)
     assert r.success, r
+
+
+def test_the_close_squeezes_the_flexion_channels_and_the_thumb_opposition_but_not_the_spread():
+    add = squeeze_rad(LiftConfig(squeeze_rad=0.3, opposition_squeeze_rad=0.15))
+    assert add.shape == (9,)
+    assert np.allclose(add[[0, 2, 3, 4, 5, 6, 7]], 0.3) and add[1] == 0.15 and add[8] == 0.0
+    assert np.all(squeeze_rad(LiftConfig(squeeze_rad=0.0, opposition_squeeze_rad=0.0)) == 0.0)
