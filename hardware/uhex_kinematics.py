@@ -84,46 +84,45 @@ class FingerLinkage:
         self.crank0_rad = self._solve2(0.0, 0.0)[0]
 
     # --- closure -------------------------------------------------------------------------
-    def _residual(self, phi: float, psi: float, q1: float, q2: float):
-        """Residuals F (2,), F_x (2,2) and F_q (2,2) of the closure at (phi, psi, q).
+    def _newton(self, phi: float, psi: float, q1: float, q2: float, rtol: float = 1e-13):
+        """Damped Newton on F(x, q) = 0 from (phi, psi): (phi, psi, F_x, F_q) at the
+        solution (the derivatives for the Jacobian come free), None if it does not converge.
 
-        (Written out in scalars, with the config's numbers read once in ``_consts``: a 1 kHz
-        loop calls this a few times per finger and cycle.)"""
+        F, F_x, F_q are written out in scalars (a 1 kHz loop solves each finger once or twice
+        per cycle): the terms of q (contacts C1, C2 and their derivatives) once per solve, F_q
+        only at the solution (``tests/reference_formulations.py`` evaluates all of them every
+        iteration; the results are bit-identical)."""
         ax, ay, r, (p1x, p1y), (p2x, p2y), t1, h1, t2, h2, l1, link1_sq, link2_sq = self._consts
-        bx, by = ax + r * math.cos(phi), ay + r * math.sin(phi)
-        cs, sn = math.cos(psi), math.sin(psi)
-        r1x, r1y = cs * p1x - sn * p1y, sn * p1x + cs * p1y
-        r2x, r2y = cs * p2x - sn * p2y, sn * p2x + cs * p2y
+        tol1, tol2 = rtol * self.config.link1_m**2, rtol * self.config.link2_m**2
         u1x, u1y, n1x, n1y = math.cos(q1), -math.sin(q1), math.sin(q1), math.cos(q1)
         a2 = q1 + q2
         u2x, u2y, n2x, n2y = math.cos(a2), -math.sin(a2), math.sin(a2), math.cos(a2)
         c1x, c1y = t1 * u1x + h1 * n1x, t1 * u1y + h1 * n1y
         c2x, c2y = l1 * u1x + t2 * u2x + h2 * n2x, l1 * u1y + t2 * u2y + h2 * n2y
-        d1x, d1y = -t1 * n1x + h1 * u1x, -t1 * n1y + h1 * u1y  # dC1/dq1
-        d22x, d22y = -t2 * n2x + h2 * u2x, -t2 * n2y + h2 * u2y  # dC2/dq2
-        d21x, d21y = -l1 * n1x + d22x, -l1 * n1y + d22y  # dC2/dq1
-        dbx, dby = -r * math.sin(phi), r * math.cos(phi)
-        e1x, e1y = bx + r1x - c1x, by + r1y - c1y
-        e2x, e2y = bx + r2x - c2x, by + r2y - c2y
-        f = (e1x * e1x + e1y * e1y - link1_sq, e2x * e2x + e2y * e2y - link2_sq)
-        fx = ((2 * (e1x * dbx + e1y * dby), 2 * (e1x * -r1y + e1y * r1x)),
-              (2 * (e2x * dbx + e2y * dby), 2 * (e2x * -r2y + e2y * r2x)))
-        fq = ((-2 * (e1x * d1x + e1y * d1y), 0.0), (-2 * (e2x * d21x + e2y * d21y), -2 * (e2x * d22x + e2y * d22y)))
-        return f, fx, fq
-
-    def _newton(self, phi: float, psi: float, q1: float, q2: float, rtol: float = 1e-13):
-        """Damped Newton on F(x, q) = 0 from (phi, psi): (phi, psi, F_x, F_q) at the
-        solution (the derivatives for the Jacobian come free), None if it does not converge."""
-        tol1, tol2 = rtol * self.config.link1_m**2, rtol * self.config.link2_m**2
+        cos, sin, isfinite = math.cos, math.sin, math.isfinite
         for _ in range(40):
-            f, fx, fq = self._residual(phi, psi, q1, q2)
-            if abs(f[0]) < tol1 and abs(f[1]) < tol2:
-                return phi, psi, fx, fq
-            det = fx[0][0] * fx[1][1] - fx[0][1] * fx[1][0]
-            if det == 0.0 or not math.isfinite(det):
+            cp, sp, cs, sn = cos(phi), sin(phi), cos(psi), sin(psi)
+            bx, by = ax + r * cp, ay + r * sp
+            r1x, r1y = cs * p1x - sn * p1y, sn * p1x + cs * p1y
+            r2x, r2y = cs * p2x - sn * p2y, sn * p2x + cs * p2y
+            dbx, dby = -r * sp, r * cp
+            e1x, e1y = bx + r1x - c1x, by + r1y - c1y
+            e2x, e2y = bx + r2x - c2x, by + r2y - c2y
+            f0, f1 = e1x * e1x + e1y * e1y - link1_sq, e2x * e2x + e2y * e2y - link2_sq
+            a, b = 2 * (e1x * dbx + e1y * dby), 2 * (e1x * -r1y + e1y * r1x)
+            c, d = 2 * (e2x * dbx + e2y * dby), 2 * (e2x * -r2y + e2y * r2x)
+            if abs(f0) < tol1 and abs(f1) < tol2:
+                d1x, d1y = -t1 * n1x + h1 * u1x, -t1 * n1y + h1 * u1y  # dC1/dq1
+                d22x, d22y = -t2 * n2x + h2 * u2x, -t2 * n2y + h2 * u2y  # dC2/dq2
+                d21x, d21y = -l1 * n1x + d22x, -l1 * n1y + d22y  # dC2/dq1
+                fq = ((-2 * (e1x * d1x + e1y * d1y), 0.0),
+                      (-2 * (e2x * d21x + e2y * d21y), -2 * (e2x * d22x + e2y * d22y)))
+                return phi, psi, ((a, b), (c, d)), fq
+            det = a * d - b * c
+            if det == 0.0 or not isfinite(det):
                 return None
-            dphi = (fx[1][1] * f[0] - fx[0][1] * f[1]) / det
-            dpsi = (-fx[1][0] * f[0] + fx[0][0] * f[1]) / det
+            dphi = (d * f0 - b * f1) / det
+            dpsi = (-c * f0 + a * f1) / det
             step = max(abs(dphi), abs(dpsi))
             if step > 0.3:  # damp large steps so Newton stays on the assembly branch
                 dphi, dpsi = dphi * 0.3 / step, dpsi * 0.3 / step
@@ -258,13 +257,15 @@ class FingerLinkage:
 
     def torque_jacobian(self, q_rad) -> np.ndarray:
         """j (n_joints,) with tau_joints_nm = j * tau_actuator_nm; j = d(theta)/dq."""
-        _phi, _psi, fx, fq = self._solve2(*self._driven(q_rad))
-        det = fx[0][0] * fx[1][1] - fx[0][1] * fx[1][0]
-        # first row of -F_x^{-1} F_q  (dphi/dq), then theta = -phi
-        dphi = [-(fx[1][1] * fq[0][k] - fx[0][1] * fq[1][k]) / det for k in range(2)]
         j = np.zeros(self.n_joints)
-        j[self.driven_index[0]], j[self.driven_index[1]] = -dphi[0], -dphi[1]
+        j[self.driven_index[0]], j[self.driven_index[1]] = self._dtheta_dq(*self._driven(q_rad))
         return j
+
+    def _dtheta_dq(self, q1: float, q2: float) -> tuple[float, float]:
+        """The two driven entries of j: -(first row of -F_x^{-1} F_q), the negated dphi/dq."""
+        _phi, _psi, fx, fq = self._solve2(q1, q2)
+        det = fx[0][0] * fx[1][1] - fx[0][1] * fx[1][0]
+        return (fx[1][1] * fq[0][0] - fx[0][1] * fq[1][0]) / det, (fx[1][1] * fq[0][1] - fx[0][1] * fq[1][1]) / det
 
 
 class UHexKinematics:
@@ -279,6 +280,9 @@ class UHexKinematics:
         self.joint_slices: dict[str, slice] = dict(uhex.FINGER_SLICES)
         self.actuator_limit_nm = np.array(self.config.actuator_limit_nm, dtype=float)
         self._memo: tuple | None = None  # (q14 bytes, per-finger j, (5, 14) J) of the last pose
+        #: per finger, the indices in the 14-vector of its two driven joints
+        self._driven14 = [(s.start + fl.driven_index[0], s.start + fl.driven_index[1])
+                          for fl, s in zip(self.fingers, (self.joint_slices[f] for f in uhex.FINGERS))]
 
     def _q14(self, q14_rad) -> np.ndarray:
         q = np.asarray(q14_rad, dtype=float).reshape(-1)
@@ -289,18 +293,18 @@ class UHexKinematics:
     def torque_jacobians(self, q14_rad) -> list[np.ndarray]:
         """Per finger (``uhex.FINGERS`` order) j (n_joints,): tau_joints = j * tau_actuator.
         The result of the last ``q14_rad`` is kept: asking again at the same pose (a 1 kHz loop
-        between two samples, or a read and a step of the simulator) costs a comparison."""
+        between two samples, or a read and a step of the simulator) costs a comparison. The j
+        are read-only rows of the (5, 14) J."""
         q = self._q14(q14_rad)
         key = q.tobytes()
         if self._memo is not None and self._memo[0] == key:
             return list(self._memo[1])
-        jacs = [fl.torque_jacobian(q[self.joint_slices[f]]) for f, fl in zip(uhex.FINGERS, self.fingers)]
-        for j in jacs:
-            j.flags.writeable = False  # shared by the callers at this pose
+        ql = q.tolist()
         jac = np.zeros((uhex.N_ACTUATORS, uhex.N_JOINTS))
-        for i, (f, j) in enumerate(zip(uhex.FINGERS, jacs)):
-            jac[i, self.joint_slices[f]] = j
-        jac.flags.writeable = False
+        for i, (fl, (a, b)) in enumerate(zip(self.fingers, self._driven14)):
+            jac[i, a], jac[i, b] = fl._dtheta_dq(ql[a], ql[b])
+        jac.flags.writeable = False  # shared by the callers at this pose
+        jacs = [jac[i, self.joint_slices[f]] for i, f in enumerate(uhex.FINGERS)]
         self._memo = (key, jacs, jac)
         return list(jacs)
 
@@ -312,8 +316,8 @@ class UHexKinematics:
 
     def actuator_angles(self, q14_rad) -> np.ndarray:
         """(5,) actuator angles theta [rad] at the operator's joints q14 [rad]."""
-        q = self._q14(q14_rad)
-        return np.array([fl.actuator_angle(q[self.joint_slices[f]]) for f, fl in zip(uhex.FINGERS, self.fingers)])
+        q = self._q14(q14_rad).tolist()
+        return np.array([-(fl._solve2(q[a], q[b])[0] - fl.crank0_rad) for fl, (a, b) in zip(self.fingers, self._driven14)])
 
     def joint_torques(self, q14_rad, tau_actuator_nm) -> np.ndarray:
         """(14,) joint torques [N m] produced by the 5 actuator torques [N m]."""

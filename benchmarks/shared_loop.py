@@ -1,0 +1,85 @@
+"""CPU per cycle of the shared exo + teleop loop (``--rate-hz 1000``) in a lockstep session.
+
+In a real-time session at 1 kHz the teleop law runs inside the exo node's loop, so one
+cycle costs the exo node's step (SimExo read and physics, passivity port, guard, command
+path) plus the teleop node's step. This builds the same nodes in lockstep (glass, nominal
+calibration, no recorder), times every step with ``time.thread_time`` and prints the mean
+and percentiles per 1 ms cycle, per node and for the shared loop; ``--profile N`` runs it
+again under cProfile and prints the top N by own time. Usage::
+
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/shared_loop.py [--duration 5] [--profile 25]
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import pstats
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np  # noqa: E402
+
+
+def _session(rate_hz: float):
+    from exograsp.lockstep import LockstepSession
+    from exograsp.spec_io import load_spec
+    from teleop.calibration import Calibration
+
+    spec = load_spec(values={"teleop.rate_hz": rate_hz, "recorder.enabled": False})
+    return LockstepSession(spec, calibration=Calibration.nominal(), trace=False)
+
+
+def timed_run(duration_s: float, rate_hz: float = 1000.0) -> dict[str, np.ndarray]:
+    """Per node, the CPU time [s] of every ``step()`` of a ``duration_s`` lockstep run."""
+    times: dict[str, list[float]] = {}
+    with _session(rate_hz) as s:
+        for node in s.nodes:
+            times[node.name] = out = []
+            step = node.step
+
+            def timed(step=step, out=out, clock=time.thread_time):
+                c0 = clock()
+                step()
+                out.append(clock() - c0)
+
+            node.step = timed
+        s.run(duration_s)
+    return {k: np.asarray(v) for k, v in times.items()}
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds [s]")
+    ap.add_argument("--rate-hz", type=float, default=1000.0, help="teleop rate [Hz]")
+    ap.add_argument("--profile", type=int, default=0, metavar="N", help="then the top N functions of cProfile")
+    args = ap.parse_args(argv)
+    timed_run(0.3, args.rate_hz)  # warm-up: imports, caches
+    t = timed_run(args.duration, args.rate_hz)
+    n = min(len(t["exo"]), len(t["teleop"]))
+    shared = t["exo"][:n] + t["teleop"][:n] if args.rate_hz == 1000.0 else t["exo"]
+    print(f"lockstep {args.duration:g} s, teleop at {args.rate_hz:g} Hz: CPU per step [ms] (time.thread_time)")
+    for name, x in [*t.items(), ("exo + teleop (shared loop)", shared)]:
+        print(f"  {name:28s} mean {1e3 * x.mean():.4f}  p50 {1e3 * np.percentile(x, 50):.4f}  "
+              f"p90 {1e3 * np.percentile(x, 90):.4f}  p99 {1e3 * np.percentile(x, 99):.4f}  ({x.size} steps)")
+    print(f"  shared-loop cycles over 1 ms of CPU: {100.0 * np.mean(shared > 1e-3):.2f} %, "
+          f"over 0.8 ms: {100.0 * np.mean(shared > 0.8e-3):.2f} %")
+    if args.profile:
+        prof = cProfile.Profile()
+        with _session(args.rate_hz) as s:
+            prof.enable()
+            cycles = s.run(args.duration).cycles
+            prof.disable()
+        out = io.StringIO()
+        pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(args.profile)
+        print(f"cProfile, {cycles} cycles (divide by them for per cycle):")
+        print(out.getvalue())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
