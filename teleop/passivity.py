@@ -147,8 +147,8 @@ class PortObserver:
         return self.energy_in_j - self.energy_out_j
 
     def vector(self, x, what: str) -> np.ndarray:
-        arr = np.asarray(x, dtype=float).reshape(-1)
-        if arr.shape != (self.n_ports,) or not np.all(np.isfinite(arr)):
+        arr = np.asarray(x, dtype=float).reshape(-1)  # (a finite sum: all finite, checked in µs)
+        if arr.shape != (self.n_ports,) or not (math.isfinite(sum(arr.tolist())) or np.all(np.isfinite(arr))):
             raise TeleopConfigError(f"passivity: {what} must be {self.n_ports} finite numbers, got {x!r}")
         return arr
 
@@ -173,6 +173,8 @@ class PortObserver:
 
 #: force-reduction factors tried, 0 (damper only) to 1 (the full command), (33,)
 S_GRID = np.linspace(0.0, 1.0, 33)
+#: the same from 1 down to 0, as floats (the order ``_force_scale`` tries them in)
+S_DOWN = S_GRID[::-1].tolist()
 #: how much the force scale may rise per step (0 to 1 in four steps)
 S_RISE = 0.25
 #: the smallest port response kept [rad/s per N m] (an infinitely heavy port is not believed)
@@ -225,14 +227,20 @@ class PortResponse:
             self.p[wound] *= (self.p_trace_max[wound] / trace[wound])[:, None, None]
         relaxed = np.maximum(2.0 * self.theta[:, 2], self.kappa * KAPPA_DECAY)
         self.kappa = np.maximum(np.maximum(relaxed, KAPPA_MIN), self.kappa_floor)
-        self.phi = np.stack([v, phi[:, 0], np.zeros_like(v), tau_held, phi[:, 3]], axis=1)
+        phi[:, 3:], phi[:, 1] = phi[:, 2:4], phi[:, 0]  # the next regressor, tau(n) to fill in
+        phi[:, 0], phi[:, 2] = v, 0.0
         return self.kappa
 
+    def rest_velocity(self) -> list[float]:
+        """Per port, the part of the predicted ``v(n+1)`` not due to the next torque ``tau(n)``
+        (``v(n+1) = rest + kappa tau(n) / 2``)."""
+        t, phi = self.theta.tolist(), self.phi.tolist()
+        return [a[0] * b[0] + a[1] * b[1] + a[3] * b[3] + a[4] * b[4] for a, b in zip(t, phi)]
+
     def predicted_velocity(self, v: np.ndarray, tau_new: np.ndarray) -> np.ndarray:
-        """``v(n+1)`` (n_ports, K) for candidate torques ``tau_new`` (n_ports, K)."""
-        t, phi = self.theta, self.phi
-        rest = t[:, 0] * phi[:, 0] + t[:, 1] * phi[:, 1] + t[:, 3] * phi[:, 3] + t[:, 4] * phi[:, 4]
-        return rest[:, None] + 0.5 * self.kappa[:, None] * tau_new
+        """``v(n+1)`` (n_ports, K) for candidate torques ``tau_new`` (n_ports, K) (``v(n)`` is in
+        the regressor already)."""
+        return np.array(self.rest_velocity())[:, None] + 0.5 * self.kappa[:, None] * tau_new
 
 
 class PassivityController:
@@ -311,39 +319,52 @@ class PassivityController:
         return self.control(f, self.budget_j, dt)
 
     def control(self, f_nm: np.ndarray, budget_j: np.ndarray, dt_s: float) -> np.ndarray:
-        """The PC on an already observed step with budget ``budget_j`` (n_ports,) [J]."""
-        lim, v, cfg = self.torque_limit_nm, self.observer.velocity_rad_s, self.config
-        tau1 = np.clip(f_nm, -lim, lim)
-        alpha, s = np.zeros(self.n_ports), np.ones(self.n_ports)
-        if cfg.enabled:
-            # Hannaford & Ryu's damper on the deficit left with the command's passive part (its
-            # active part is force reduction's), capped at DAMPING_CAP_OF_M * M
-            e_pc = budget_j + dt_s * np.maximum(-tau1 * v, 0.0)
-            need = (e_pc < 0.0) & (v * v > cfg.velocity_gate_rad_s**2)
-            alpha[need] = -e_pc[need] / (dt_s * v[need] ** 2)
-            alpha = np.minimum(alpha, DAMPING_CAP_OF_M / self.response.kappa)
-            s = self._force_scale(tau1, alpha, v, budget_j, dt_s)
-        tau_wanted = s * tau1 - alpha * v
-        tau = np.clip(tau_wanted, -lim, lim)
-        self.saturated = (np.abs(f_nm) > lim) | (tau != tau_wanted)
-        self.alpha, self.force_scale, self.reduced = alpha, s, s < 1.0
+        """The PC on an already observed step with budget ``budget_j`` (n_ports,) [J].
+
+        (Port by port in scalars: numpy's overhead on 5-vectors cost ~8x more. The operations
+        are those of the vectorised form in ``tests/reference_formulations.py``, bit-identical.)"""
+        cfg, r = self.config, self.response
+        gate2, prev = cfg.velocity_gate_rad_s**2, self.force_scale.tolist()
+        rest = r.rest_velocity()
+        cols = zip(*(np.asarray(x, dtype=float).tolist() for x in (self.torque_limit_nm, self.observer.velocity_rad_s,
+                                                                     f_nm, budget_j, r.kappa)))
+        out = []
+        for i, (lim, v, f, w, kappa) in enumerate(cols):
+            tau1, alpha, s = min(max(f, -lim), lim), 0.0, 1.0
+            if cfg.enabled:
+                # Hannaford & Ryu's damper on the deficit left with the command's passive part (its
+                # active part is force reduction's), capped at DAMPING_CAP_OF_M * M
+                e_pc = w + dt_s * max(-tau1 * v, 0.0)
+                if e_pc < 0.0 and v * v > gate2:
+                    alpha = -e_pc / (dt_s * (v * v))
+                alpha = min(alpha, DAMPING_CAP_OF_M / kappa)
+                s = _force_scale(tau1, alpha * v, lim, w, dt_s, rest[i], 0.5 * kappa, prev[i] + S_RISE)
+            tau_wanted = s * tau1 - alpha * v
+            tau = min(max(tau_wanted, -lim), lim)
+            out.append((tau, alpha, s, abs(f) > lim or tau != tau_wanted))
+        tau, self.alpha, self.force_scale, self.saturated = (np.array(x) for x in zip(*out))
+        self.reduced = self.force_scale < 1.0
         self.observer.applied(tau)
         self.steps += 1
         return tau
 
-    def _force_scale(self, tau1, alpha, v, budget_j, dt_s) -> np.ndarray:
-        """The largest ``s`` of ``S_GRID``, at most ``S_RISE`` above the last one (a cut is
-        immediate, a recovery takes a few steps: no chatter between cut and full force), whose
-        predicted step keeps the budget >= 0, ``W - dt tau(s) v_next(s) >= 0`` with
-        ``tau(s) = clip(s tau1 - alpha v)`` as applied; where none does, the one predicting the
-        most energy (``s = 0``: the damper only)."""
-        lim = self.torque_limit_nm[:, None]
-        tau_s = np.clip(S_GRID[None, :] * tau1[:, None] - (alpha * v)[:, None], -lim, lim)
-        e_pred = budget_j[:, None] - dt_s * tau_s * self.response.predicted_velocity(v, tau_s)
-        ok = (e_pred >= 0.0) & (S_GRID[None, :] <= self.force_scale[:, None] + S_RISE)
-        last = S_GRID.size - 1
-        best = np.where(ok.any(axis=1), last - np.argmax(ok[:, ::-1], axis=1), last - np.argmax(e_pred[:, ::-1], axis=1))
-        return S_GRID[best]
+
+def _force_scale(tau1: float, alpha_v: float, lim: float, budget_j: float, dt_s: float, rest: float, half_kappa: float,
+                 s_max: float) -> float:
+    """The largest ``s`` of ``S_GRID``, at most ``s_max`` (``S_RISE`` above the last one: a cut
+    is immediate, a recovery takes a few steps, no chatter between cut and full force), whose
+    predicted step keeps the budget >= 0, ``W - dt tau(s) v_next(s) >= 0`` with
+    ``tau(s) = clip(s tau1 - alpha v)`` as applied and ``v_next = rest + kappa tau / 2``
+    (``PortResponse``); where none does, the one predicting the most energy (``s = 0``: the
+    damper only). Searched from the top: most steps keep the full force."""
+    e_pred = []
+    for s in S_DOWN:
+        tau = min(max(s * tau1 - alpha_v, -lim), lim)
+        e = budget_j - dt_s * tau * (rest + half_kappa * tau)
+        if e >= 0.0 and s <= s_max:
+            return s
+        e_pred.append(e)
+    return S_DOWN[int(np.argmax(e_pred))]
 
 
 def damping_cap_nm_s_rad(jacobian, inertia_kg_m2, dt_s: float) -> float:

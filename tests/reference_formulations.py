@@ -11,6 +11,8 @@ import numpy as np
 
 from hardware import uhex
 from hardware.uhex_kinematics import FingerLinkage, UHexKinematics
+from teleop.errors import TeleopConfigError
+from teleop.passivity import DAMPING_CAP_OF_M, KAPPA_DECAY, KAPPA_MIN, P_TRACE_GROWTH, S_GRID, S_RISE, PassivityConfig
 
 
 # --------------------------------------------------------------------------- U-HEx closure
@@ -94,3 +96,219 @@ class ReferenceKinematics(UHexKinematics):
     def actuator_angles(self, q14_rad) -> np.ndarray:
         q = self._q14(q14_rad)
         return np.array([fl.actuator_angle(q[self.joint_slices[f]]) for f, fl in zip(uhex.FINGERS, self.fingers)])
+
+
+# --------------------------------------------------------------------------- passivity, vectorised over the ports
+class PortObserver:
+    """The exact passivity observer of ``n_ports`` zero-order-hold actuator ports.
+
+    ``observe(q_rad)`` books the step that ended at this sample with the torque really held
+    over it (``applied``); ``(n_ports,)`` attributes: ``energy_in_j``, ``energy_out_j``,
+    ``energy_j = energy_in_j - energy_out_j``, ``velocity_rad_s`` (backward difference), and
+    ``step_in_j`` the energy into the network over the last step. A non-finite position is
+    refused (``TeleopConfigError``) and changes nothing: the pending step is then booked with
+    the next valid position and the torque held before the gap, the one path that is not exact
+    (an encoder fault; ``teleop.safety`` stops on it).
+    """
+
+    def __init__(self, n_ports: int) -> None:
+        if int(n_ports) < 1:
+            raise TeleopConfigError(f"passivity: n_ports must be >= 1, got {n_ports!r}")
+        self.n_ports = int(n_ports)
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart: zero energies, no held torque, no previous position."""
+        n = self.n_ports
+        self.energy_in_j, self.energy_out_j, self.step_in_j = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.velocity_rad_s = np.zeros(n)
+        self.tau_held_nm = np.zeros(n)
+        self._q_last: np.ndarray | None = None
+
+    @property
+    def energy_j(self) -> np.ndarray:
+        return self.energy_in_j - self.energy_out_j
+
+    def vector(self, x, what: str) -> np.ndarray:
+        arr = np.asarray(x, dtype=float).reshape(-1)
+        if arr.shape != (self.n_ports,) or not np.all(np.isfinite(arr)):
+            raise TeleopConfigError(f"passivity: {what} must be {self.n_ports} finite numbers, got {x!r}")
+        return arr
+
+    def observe(self, q_rad, dt_s: float) -> np.ndarray:
+        """Book the last step; returns the step's energy into the network (n_ports,) [J]."""
+        q = self.vector(q_rad, "q [rad]")
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise TeleopConfigError(f"passivity: dt_s must be finite and > 0, got {dt_s!r}")
+        dq = np.zeros(self.n_ports) if self._q_last is None else q - self._q_last
+        e = -self.tau_held_nm * dq
+        self.energy_in_j += np.maximum(e, 0.0)
+        self.energy_out_j += np.maximum(-e, 0.0)
+        self.step_in_j = e
+        self.velocity_rad_s = dq / dt_s
+        self._q_last = q
+        return e
+
+    def applied(self, tau_nm) -> None:
+        """The torque the actuator really applies from now until the next sample [N m]."""
+        self.tau_held_nm = self.vector(tau_nm, "applied torque [N m]")
+
+
+class PortResponse:
+    """The port's response identified online from the observer's own data (no configured
+    model): an ARX model of the next encoder velocity (the mean over a step) fitted by
+    recursive least squares with forgetting ``lam``::
+
+        v(n+1) = theta . [v(n), v(n-1), tau(n), tau(n-1), tau(n-2)]
+
+    It covers a mass (``I``: ``theta = [2, -1, k/2, 0, -k/2]``, ``k = dt / I``), a damper-like
+    port (the operator's joint damping dominates: ``v(n+1) ~ tau(n) / b``) and mixtures.
+    ``theta`` starts at the mass model of ``kappa0``. ``kappa = 2 theta[2]``, the response
+    to this step's torque (``1 / M``), is never below ``kappa_floor = 1 / port_mass`` (a
+    configured mass can only make it more cautious) nor ``KAPPA_MIN``, and may fall only
+    slowly (``KAPPA_DECAY``): a poor fit while the port chatters may not make it look heavy.
+    The covariance's trace is bounded by its initial one: without it a port at rest (no
+    excitation) winds it up by ``1 / lam`` per step, 1e19 after 14 s, and the next motion
+    throws ``theta`` to nonsense (measured: -5.8 mJ on a delayed wall held for 13 s)."""
+
+    def __init__(self, n_ports: int, kappa_floor, kappa0: float, lam: float = 0.99) -> None:
+        self.kappa_floor, self.lam = np.broadcast_to(np.asarray(kappa_floor, dtype=float), (n_ports,)), lam
+        self.theta = np.tile([2.0, -1.0, 0.5 * kappa0, 0.0, -0.5 * kappa0], (n_ports, 1))
+        self.p = np.tile(np.diag([1e-2, 1e-2, 1e2 * kappa0, 1e2 * kappa0, 1e2 * kappa0]), (n_ports, 1, 1))
+        self.p_trace_max = P_TRACE_GROWTH * np.trace(self.p, axis1=1, axis2=2)
+        self.phi = np.zeros((n_ports, 5))  # the regressor of the step being taken (tau(n) filled in later)
+        self.kappa = np.maximum(np.full(n_ports, kappa0), self.kappa_floor)
+
+    def update(self, v: np.ndarray, tau_held: np.ndarray) -> np.ndarray:
+        """Feed ``v(n)`` and ``tau(n-1)``, the torque held over the last step; returns ``kappa``."""
+        phi = self.phi
+        phi[:, 2] = tau_held
+        pphi = np.einsum("nij,nj->ni", self.p, phi)
+        gain = pphi / (self.lam + np.einsum("ni,ni->n", phi, pphi))[:, None]
+        self.theta = self.theta + gain * (v - np.einsum("ni,ni->n", phi, self.theta))[:, None]
+        self.p = (self.p - gain[:, :, None] * pphi[:, None, :]) / self.lam
+        trace = np.trace(self.p, axis1=1, axis2=2)
+        wound = trace > self.p_trace_max  # no excitation (a port at rest): forgetting would blow P up
+        if wound.any():
+            self.p[wound] *= (self.p_trace_max[wound] / trace[wound])[:, None, None]
+        relaxed = np.maximum(2.0 * self.theta[:, 2], self.kappa * KAPPA_DECAY)
+        self.kappa = np.maximum(np.maximum(relaxed, KAPPA_MIN), self.kappa_floor)
+        self.phi = np.stack([v, phi[:, 0], np.zeros_like(v), tau_held, phi[:, 3]], axis=1)
+        return self.kappa
+
+    def predicted_velocity(self, v: np.ndarray, tau_new: np.ndarray) -> np.ndarray:
+        """``v(n+1)`` (n_ports, K) for candidate torques ``tau_new`` (n_ports, K)."""
+        t, phi = self.theta, self.phi
+        rest = t[:, 0] * phi[:, 0] + t[:, 1] * phi[:, 1] + t[:, 3] * phi[:, 3] + t[:, 4] * phi[:, 4]
+        return rest[:, None] + 0.5 * self.kappa[:, None] * tau_new
+
+
+class PassivityController:
+    """One-port PO/PC on ``n_ports`` actuator ports (module docstring).
+
+    ``filter(q_rad, f_nm, dt_s)`` observes, then returns the torque to apply; call
+    ``applied(tau)`` when the actuator applied something else (driver clipping, a stale or
+    refused command, an e-stop) and ``observe(q_rad)`` on cycles without a command. Attributes
+    (n_ports,) after each call: ``energy_j`` (exact port energy), ``budget_j`` (what the
+    controller may spend), ``alpha`` damping [N m s/rad], ``force_scale`` ``s``, ``reduced``
+    (``s < 1``), ``saturated`` (the actuator limit cut command or damping), ``velocity_rad_s``,
+    ``kappa`` the identified port response; ``forfeited_j`` the credit given up.
+    """
+
+    def __init__(self, dt_s: float, n_ports: int = 5, config: PassivityConfig | None = None) -> None:
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise TeleopConfigError(f"PassivityController: dt_s must be finite and > 0, got {dt_s!r}")
+        self.dt_s = float(dt_s)
+        self.observer = PortObserver(n_ports)
+        self.n_ports = self.observer.n_ports
+        self.config = config or PassivityConfig()
+        self.torque_limit_nm = self._per_port(self.config.torque_limit_nm, "torque_limit_nm")
+        mass = self.config.port_mass_nm_s_rad
+        self.port_mass = self._per_port(math.inf if mass is None else mass, "port_mass_nm_s_rad")
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart (a session start, a driver reconnect): energies zero, nothing held."""
+        n = self.n_ports
+        self.observer.reset()
+        self.response = PortResponse(n, 1.0 / self.port_mass, 1.0 / self.config.initial_mass_nm_s_rad)
+        self.forfeited_j = np.zeros(n)
+        self.alpha, self.force_scale = np.zeros(n), np.ones(n)
+        self.reduced, self.saturated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        self.steps = 0
+
+    def _per_port(self, value, name: str) -> np.ndarray:
+        v = np.asarray(value, dtype=float).reshape(-1)
+        if v.size not in (1, self.n_ports):
+            raise TeleopConfigError(f"PassivityConfig.{name}: expected 1 or {self.n_ports} values, got {v.size}")
+        return np.broadcast_to(v, (self.n_ports,)).copy()
+
+    @property
+    def energy_j(self) -> np.ndarray:
+        return self.observer.energy_j
+
+    @property
+    def budget_j(self) -> np.ndarray:
+        return self.observer.energy_j - self.forfeited_j
+
+    @property
+    def velocity_rad_s(self) -> np.ndarray:
+        return self.observer.velocity_rad_s
+
+    @property
+    def kappa(self) -> np.ndarray:
+        return self.response.kappa
+
+    def observe(self, q_rad, dt_s: float | None = None) -> None:
+        """Book the last step (on every cycle, used command or not); caps the credit."""
+        obs = self.observer
+        obs.observe(q_rad, self.dt_s if dt_s is None else float(dt_s))
+        self.response.update(obs.velocity_rad_s, obs.tau_held_nm)
+        np.maximum(self.forfeited_j, obs.energy_j - self.config.credit_limit_j, out=self.forfeited_j)
+
+    def applied(self, tau_nm) -> None:
+        """The torque really applied until the next sample (see ``PortObserver.applied``)."""
+        self.observer.applied(tau_nm)
+
+    def filter(self, q_rad, f_nm, dt_s: float | None = None) -> np.ndarray:
+        """Torques to apply (n_ports,) [N m] from actuator angles ``q_rad`` and commanded
+        torques ``f_nm`` (both (n_ports,)); books them as applied."""
+        dt = self.dt_s if dt_s is None else float(dt_s)
+        self.observe(q_rad, dt)  # the sample is booked even when the command is refused below
+        f = self.observer.vector(f_nm, "f [N m]")
+        return self.control(f, self.budget_j, dt)
+
+    def control(self, f_nm: np.ndarray, budget_j: np.ndarray, dt_s: float) -> np.ndarray:
+        """The PC on an already observed step with budget ``budget_j`` (n_ports,) [J]."""
+        lim, v, cfg = self.torque_limit_nm, self.observer.velocity_rad_s, self.config
+        tau1 = np.clip(f_nm, -lim, lim)
+        alpha, s = np.zeros(self.n_ports), np.ones(self.n_ports)
+        if cfg.enabled:
+            # Hannaford & Ryu's damper on the deficit left with the command's passive part (its
+            # active part is force reduction's), capped at DAMPING_CAP_OF_M * M
+            e_pc = budget_j + dt_s * np.maximum(-tau1 * v, 0.0)
+            need = (e_pc < 0.0) & (v * v > cfg.velocity_gate_rad_s**2)
+            alpha[need] = -e_pc[need] / (dt_s * v[need] ** 2)
+            alpha = np.minimum(alpha, DAMPING_CAP_OF_M / self.response.kappa)
+            s = self._force_scale(tau1, alpha, v, budget_j, dt_s)
+        tau_wanted = s * tau1 - alpha * v
+        tau = np.clip(tau_wanted, -lim, lim)
+        self.saturated = (np.abs(f_nm) > lim) | (tau != tau_wanted)
+        self.alpha, self.force_scale, self.reduced = alpha, s, s < 1.0
+        self.observer.applied(tau)
+        self.steps += 1
+        return tau
+
+    def _force_scale(self, tau1, alpha, v, budget_j, dt_s) -> np.ndarray:
+        """The largest ``s`` of ``S_GRID``, at most ``S_RISE`` above the last one (a cut is
+        immediate, a recovery takes a few steps: no chatter between cut and full force), whose
+        predicted step keeps the budget >= 0, ``W - dt tau(s) v_next(s) >= 0`` with
+        ``tau(s) = clip(s tau1 - alpha v)`` as applied; where none does, the one predicting the
+        most energy (``s = 0``: the damper only)."""
+        lim = self.torque_limit_nm[:, None]
+        tau_s = np.clip(S_GRID[None, :] * tau1[:, None] - (alpha * v)[:, None], -lim, lim)
+        e_pred = budget_j[:, None] - dt_s * tau_s * self.response.predicted_velocity(v, tau_s)
+        ok = (e_pred >= 0.0) & (S_GRID[None, :] <= self.force_scale[:, None] + S_RISE)
+        last = S_GRID.size - 1
+        best = np.where(ok.any(axis=1), last - np.argmax(ok[:, ::-1], axis=1), last - np.argmax(e_pred[:, ::-1], axis=1))
+        return S_GRID[best]

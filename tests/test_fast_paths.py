@@ -8,6 +8,8 @@ import pytest
 
 from hardware import uhex
 from hardware.uhex_kinematics import HUMAN_LOWER_RAD, HUMAN_UPPER_RAD, UHexKinematics
+from teleop.errors import TeleopConfigError
+from teleop.passivity import PassivityConfig, PassivityController
 from tests import reference_formulations as ref
 
 
@@ -52,3 +54,56 @@ def test_torque_jacobians_and_actuator_angles_are_bit_identical(kinematics_pair,
             qf = q[fast.joint_slices[a.config.finger]]
             np.testing.assert_array_equal(a.torque_jacobian(qf), b.torque_jacobian(qf))
             assert a.actuator_angle(qf) == b.actuator_angle(qf)
+
+
+def _passivity_inputs(rng, n_ports: int, n_steps: int):
+    """Actuator angles of a port pushed back and forth (random walks of velocity, rests
+    without motion), commands from zero to past the limit, the applied torque sometimes
+    clipped or zeroed by the driver, some cycles without a command."""
+    v = np.cumsum(rng.normal(0.0, 0.05, (n_steps, n_ports)), axis=0)
+    v[n_steps // 3: n_steps // 2] = 0.0
+    q = np.cumsum(v * 1e-3, axis=0)
+    f = rng.normal(0.0, 0.3, (n_steps, n_ports)) * rng.choice([0.0, 0.1, 1.0, 3.0], (n_steps, 1))
+    f += -2.0 * v * rng.uniform(0, 1, (1, n_ports))  # partly a damper, partly pushing along v
+    return q, f, rng.random(n_steps) < 0.05, rng.random(n_steps) < 0.1
+
+
+@pytest.mark.parametrize("n_ports, config", [
+    (5, PassivityConfig()), (5, PassivityConfig(credit_limit_j=1e-5, torque_limit_nm=(0.3, 0.35, 0.35, 0.3, 0.25))),
+    (1, PassivityConfig(port_mass_nm_s_rad=0.05)), (12, PassivityConfig(enabled=False)),
+    (7, PassivityConfig(initial_mass_nm_s_rad=0.5, velocity_gate_rad_s=0.05))])
+def test_passivity_controller_is_bit_identical_to_the_vectorised_form(rng, n_ports, config):
+    """Every output and attribute of every step, on a sequence that reaches the full force,
+    force reduction, the damper, the fallback (no factor keeps the budget), saturation and
+    the covariance bound."""
+    fast, slow = PassivityController(1e-3, n_ports, config), ref.PassivityController(1e-3, n_ports, config)
+    q, f, no_command, clipped = _passivity_inputs(rng, n_ports, 3000)
+    seen = {"reduced": 0, "damped": 0, "zero": 0, "saturated": 0}
+    for k in range(q.shape[0]):
+        if no_command[k]:
+            fast.observe(q[k]), slow.observe(q[k])
+        else:
+            np.testing.assert_array_equal(fast.filter(q[k], f[k]), slow.filter(q[k], f[k]))
+            if clipped[k]:
+                tau = np.clip(slow.observer.tau_held_nm, -0.2, 0.2) * rng.choice([0.0, 1.0])
+                fast.applied(tau), slow.applied(tau)
+        for name in ("energy_j", "budget_j", "velocity_rad_s", "kappa", "forfeited_j", "alpha", "force_scale",
+                     "reduced", "saturated"):
+            np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=f"{name} at step {k}")
+        for name in ("theta", "p", "phi"):
+            np.testing.assert_array_equal(getattr(fast.response, name), getattr(slow.response, name), err_msg=name)
+        seen["reduced"] += int(np.any((slow.force_scale > 0) & (slow.force_scale < 1)))
+        seen["damped"] += int(np.any(slow.alpha > 0))
+        seen["zero"] += int(np.any(slow.force_scale == 0))
+        seen["saturated"] += int(np.any(slow.saturated))
+    if config.enabled and n_ports >= 5:
+        assert min(seen.values()) > 0, seen
+
+
+def test_passivity_refuses_non_finite_input_as_before():
+    for bad in ([0.0, np.nan, 0.0, 0.0, 0.0], [np.inf, -np.inf, 0, 0, 0], [0.0] * 4):
+        for pc in (PassivityController(1e-3), ref.PassivityController(1e-3)):
+            with pytest.raises(TeleopConfigError):
+                pc.filter(np.zeros(5), bad)
+    big = [1e308, 1e308, 0.0, 0.0, 0.0]  # finite, with a sum that overflows
+    np.testing.assert_array_equal(PassivityController(1e-3).filter(big, big), ref.PassivityController(1e-3).filter(big, big))
