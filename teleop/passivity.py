@@ -237,11 +237,6 @@ class PortResponse:
         t, phi = self.theta.tolist(), self.phi.tolist()
         return [a[0] * b[0] + a[1] * b[1] + a[3] * b[3] + a[4] * b[4] for a, b in zip(t, phi)]
 
-    def predicted_velocity(self, v: np.ndarray, tau_new: np.ndarray) -> np.ndarray:
-        """``v(n+1)`` (n_ports, K) for candidate torques ``tau_new`` (n_ports, K) (``v(n)`` is in
-        the regressor already)."""
-        return np.array(self.rest_velocity())[:, None] + 0.5 * self.kappa[:, None] * tau_new
-
 
 class PassivityController:
     """One-port PO/PC on ``n_ports`` actuator ports (module docstring).
@@ -319,13 +314,10 @@ class PassivityController:
         return self.control(f, self.budget_j, dt)
 
     def control(self, f_nm: np.ndarray, budget_j: np.ndarray, dt_s: float) -> np.ndarray:
-        """The PC on an already observed step with budget ``budget_j`` (n_ports,) [J].
-
-        (Port by port in scalars: numpy's overhead on 5-vectors cost ~8x more. The operations
-        are those of the vectorised form in ``tests/reference_formulations.py``, bit-identical.)"""
+        """The PC on an already observed step with budget ``budget_j`` (n_ports,) [J]. (Port by
+        port in scalars, bit-identical to the vectorised ``tests/reference_formulations.py``.)"""
         cfg, r = self.config, self.response
-        gate2, prev = cfg.velocity_gate_rad_s**2, self.force_scale.tolist()
-        rest = r.rest_velocity()
+        gate2, prev, rest = cfg.velocity_gate_rad_s**2, self.force_scale.tolist(), r.rest_velocity()
         cols = zip(*(np.asarray(x, dtype=float).tolist() for x in (self.torque_limit_nm, self.observer.velocity_rad_s,
                                                                      f_nm, budget_j, r.kappa)))
         out = []

@@ -92,7 +92,7 @@ def test_energy_bounded_command_spends_at_most_the_budget():
     assert tau == pytest.approx(s * 0.3)
 
     def predicted(tau_nm):  # the energy left after the step as the controller predicts it
-        return budget - DT_S * tau_nm * pc.response.predicted_velocity(np.array([v]), np.array([[tau_nm]]))[0, 0]
+        return budget - DT_S * tau_nm * (pc.response.rest_velocity()[0] + 0.5 * pc.kappa[0] * tau_nm)
 
     assert predicted(tau) >= -1e-15  # the chosen factor keeps the prediction >= 0 ...
     assert predicted((s + 1 / 32) * 0.3) < 0.0  # ... and is the largest on the grid that does
