@@ -8,7 +8,8 @@ import pytest
 
 from hardware import uhex
 from hardware.uhex_kinematics import HUMAN_LOWER_RAD, HUMAN_UPPER_RAD, UHexKinematics
-from teleop.errors import TeleopConfigError
+from teleop.bus import codec
+from teleop.errors import CodecError, TeleopConfigError
 from teleop.passivity import PassivityConfig, PassivityController
 from tests import reference_formulations as ref
 
@@ -107,3 +108,27 @@ def test_passivity_refuses_non_finite_input_as_before():
                 pc.filter(np.zeros(5), bad)
     big = [1e308, 1e308, 0.0, 0.0, 0.0]  # finite, with a sum that overflows
     np.testing.assert_array_equal(PassivityController(1e-3).filter(big, big), ref.PassivityController(1e-3).filter(big, big))
+
+
+def test_joint_state_decoding_with_kept_layouts_equals_the_general_decoder(rng):
+    """Payloads of one size with other names, other fields or other counts (``position`` 5 and
+    ``velocity`` 0 against the reverse), decoded in turn: each as the general decoder reads it;
+    a payload broken after its layout was kept is still refused."""
+    names = [("a", "b", "c", "d", "e"), ("a", "b", "c", "d", "f"), ("ab", "b", "c", "d", "e"), ("x",) * 5]
+    fields = [{"position": 5}, {"velocity": 5}, {"position": 5, "effort": 5}, {"effort": 5, "velocity": 5}]
+    payloads = []
+    for k in range(200):
+        ns, fs = names[k % len(names)], fields[rng.integers(len(fields))]
+        values = {f: rng.normal(size=n) for f, n in fs.items()}
+        payloads.append(codec.encode(codec.JOINT_STATE, codec.joint_state(ns, stamp_s=float(rng.uniform(0, 99)), **values)))
+    for p in payloads:
+        got, want = codec.decode_joint_state(p), codec.joint_state_arrays(codec.decode(codec.JOINT_STATE, p))
+        assert got.names == want.names and got.stamp_s == want.stamp_s
+        for f in ("position", "velocity", "effort"):
+            np.testing.assert_array_equal(getattr(got, f), getattr(want, f))
+            assert getattr(got, f).flags.writeable and getattr(got, f).dtype == np.float64
+    codec.decode_joint_state(payloads[0])
+    broken = bytearray(payloads[0])
+    broken[16] = 0x41  # the frame id's terminator, same size: the kept layout does not apply
+    with pytest.raises(CodecError, match="terminator"):
+        codec.decode_joint_state(bytes(broken))

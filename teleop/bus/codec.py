@@ -241,18 +241,38 @@ def joint_state_arrays(msg) -> JointStateArrays:
 
 
 _U32 = struct.Struct("<I")
+_F8 = np.dtype("<f8")
+#: payload size -> the layout of the last JointState of that size decoded (``_joint_state_layout``)
+_LAYOUTS: dict[int, tuple] = {}
 
 
 def decode_joint_state(data) -> JointStateArrays:
     """``joint_state_arrays(decode(JOINT_STATE, data))`` without building the message: a
     little-endian CDR payload is read in place (the hot path of every node's inbox); any
     other (big endian, not CDR) takes the general decoder. ``CodecError`` for a payload that
-    is not exactly one JointState (truncated, trailing bytes, bad UTF-8)."""
+    is not exactly one JointState (truncated, trailing bytes, bad UTF-8).
+
+    A topic's messages share their layout (frame id, names, where each field's values lie):
+    it is parsed once and kept per payload size (``_LAYOUTS``); a payload with the same bytes
+    from the frame id to the first count, and the same counts, is read with it."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise CodecError(f"{JOINT_STATE!r} payload must be bytes, got {type(data).__name__}")
     data = bytes(data)
     if len(data) < 4 or data[:2] != b"\x00\x01":
         return joint_state_arrays(decode(JOINT_STATE, data))
+    layout = _LAYOUTS.get(len(data))
+    if (layout is None or data[12:layout[0]] != layout[1]
+            or any(_U32.unpack_from(data, at)[0] != count for at, count, _ in layout[3])):
+        layout = _joint_state_layout(data)
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    values = [np.frombuffer(data, _F8, count, p).astype(np.float64) if count else np.zeros(0)
+              for _, count, p in layout[3]]
+    return JointStateArrays(layout[2], *values, stamp_s=sec + nanosec * 1e-9)
+
+
+def _joint_state_layout(data: bytes) -> tuple:
+    """``(offset after the names, data[12:offset], names, ((count offset, count, values offset)
+    per field))`` of a little-endian JointState payload, checked, and kept in ``_LAYOUTS``."""
     end = len(data)
 
     def string(p: int) -> tuple[str, int]:
@@ -265,7 +285,7 @@ def decode_joint_state(data) -> JointStateArrays:
         return data[p + 4:p + 3 + size].decode(), p + 4 + size
 
     try:
-        sec, nanosec = _STAMP.unpack_from(data, 4)
+        _STAMP.unpack_from(data, 4)
         _frame_id, p = string(12)
         p += -(p - 4) % 4
         (n_names,) = _U32.unpack_from(data, p)
@@ -274,24 +294,25 @@ def decode_joint_state(data) -> JointStateArrays:
         for _ in range(n_names):
             name, p = string(p)
             names.append(name)
-        values = []
+        names_end, fields = p, []
         for _ in _JS_FIELDS:
             p += -(p - 4) % 4
             (count,) = _U32.unpack_from(data, p)
-            p += 4
+            count_at, p = p, p + 4
             if count:
                 p += -(p - 4) % 8
                 if p + 8 * count > end:
                     raise ValueError(f"{count} values at byte {p} do not fit")
-                values.append(np.frombuffer(data, dtype="<f8", count=count, offset=p).astype(np.float64))
-                p += 8 * count
-            else:
-                values.append(np.zeros(0))
+            fields.append((count_at, count, p))
+            p += 8 * count
     except (struct.error, ValueError, UnicodeDecodeError) as exc:
         raise CodecError(f"malformed {JOINT_STATE!r} payload ({len(data)} bytes): {type(exc).__name__}: {exc}") from None
     if not 0 <= end - p <= 3:  # (up to 3 bytes of padding, as rosbags accepts)
         raise CodecError(f"malformed {JOINT_STATE!r} payload ({len(data)} bytes): {end - p} trailing bytes")
-    return JointStateArrays(tuple(names), *values, stamp_s=sec + nanosec * 1e-9)
+    if len(_LAYOUTS) >= 64:
+        _LAYOUTS.clear()
+    _LAYOUTS[end] = layout = (names_end, data[12:names_end], tuple(names), tuple(fields))
+    return layout
 
 
 def string_msg(text: str):
