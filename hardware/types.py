@@ -6,6 +6,7 @@ driver clock's time at which the values were sampled (or the command was applied
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,7 +75,7 @@ class Applied:
 
     @property
     def any_clipped(self) -> bool:
-        return bool(np.any(self.clipped))
+        return any(np.asarray(self.clipped).ravel().tolist())
 
 
 def checked_vector(values, n: int, what: str) -> np.ndarray:
@@ -86,6 +87,8 @@ def checked_vector(values, n: int, what: str) -> np.ndarray:
         raise InvalidCommandError(f"{what}: expected {n} numbers, got {values!r} ({exc})") from None
     if v.shape != (n,):
         raise InvalidCommandError(f"{what}: expected {n} values, got {v.size}")
+    if math.isfinite(sum(v.tolist())):  # all finite (checked in µs: these run every cycle)
+        return v
     bad = ~np.isfinite(v)
     if bad.any():
         raise InvalidCommandError(

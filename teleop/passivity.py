@@ -161,9 +161,7 @@ class PortObserver:
         e = -self.tau_held_nm * dq
         self.energy_in_j += np.maximum(e, 0.0)
         self.energy_out_j += np.maximum(-e, 0.0)
-        self.step_in_j = e
-        self.velocity_rad_s = dq / dt_s
-        self._q_last = q
+        self.step_in_j, self.velocity_rad_s, self._q_last = e, dq / dt_s, q
         return e
 
     def applied(self, tau_nm) -> None:

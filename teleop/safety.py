@@ -114,8 +114,8 @@ class _Edge:
     def __init__(self, device: str, action: str) -> None:
         self.device, self.action, self.cycles, self.total = device, action, 0, 0
 
-    def update(self, active: np.ndarray, stamp_s: float) -> list[dict]:
-        if active.any():
+    def update(self, active, stamp_s: float) -> list[dict]:
+        if any(active):
             self.cycles += 1
             self.total += 1
             if self.cycles == 1:
@@ -194,21 +194,24 @@ class ExoGuard:
         self._clip, self._range = _Edge("exo", "torque_limit"), _Edge("exo", "position_limit")
 
     def torque_nm(self, requested_nm, q_rad, v_rad_s, stamp_s: float) -> tuple[np.ndarray, list[dict]]:
-        """The torques to write (5,) and the events; zero while the e-stop is latched."""
-        q, v = np.asarray(q_rad, dtype=float), np.asarray(v_rad_s, dtype=float)
-        events = []
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        """The torques to write (5,) and the events; zero while the e-stop is latched (axis by
+        axis in scalars: numpy's clip and where cost more than the law on 5 values)."""
+        q, v = (np.asarray(x, dtype=float).tolist() for x in (q_rad, v_rad_s))
+        events, fast = [], [i for i, (x, s) in enumerate(zip(v, self.speed.tolist())) if abs(x) > s]
+        if not (math.isfinite(sum(q) + sum(v)) or (np.all(np.isfinite(q)) and np.all(np.isfinite(v)))):
             event = self.estop.trigger(stamp_s, "exo", "non-finite encoder reading")
             events += [event] if event else []
-        elif np.any(np.abs(v) > self.speed):
-            axes = np.flatnonzero(np.abs(v) > self.speed).tolist()
-            event = self.estop.trigger(stamp_s, "exo", f"actuators {axes} faster than the velocity limit")
+        elif fast:
+            event = self.estop.trigger(stamp_s, "exo", f"actuators {fast} faster than the velocity limit")
             events += [event] if event else []
         if self.estop.latched:
             return np.zeros(uhex.N_ACTUATORS), events
-        req = np.asarray(requested_nm, dtype=float)
-        tau = np.clip(req, -self.torque, self.torque)
-        outward = ((q > self.upper) & (tau > 0)) | ((q < self.lower) & (tau < 0))
-        tau = np.where(outward, 0.0, tau)
-        events += self._clip.update(np.abs(req) > self.torque, stamp_s) + self._range.update(outward, stamp_s)
-        return tau, events
+        rows = []
+        for r, lim, x, lo, hi in zip(np.asarray(requested_nm, dtype=float).tolist(), self.torque.tolist(), q,
+                                     self.lower.tolist(), self.upper.tolist()):
+            t = min(max(r, -lim), lim)
+            out = (x > hi and t > 0) or (x < lo and t < 0)
+            rows.append((0.0 if out else t, abs(r) > lim, out))
+        tau, over, outward = zip(*rows)
+        events += self._clip.update(over, stamp_s) + self._range.update(outward, stamp_s)
+        return np.array(tau), events

@@ -12,6 +12,7 @@ import numpy as np
 from hardware import uhex
 from hardware.uhex_kinematics import FingerLinkage, UHexKinematics
 from teleop.errors import TeleopConfigError
+from teleop.safety import ExoGuard
 from teleop.passivity import DAMPING_CAP_OF_M, KAPPA_DECAY, KAPPA_MIN, P_TRACE_GROWTH, S_GRID, S_RISE, PassivityConfig
 
 
@@ -312,3 +313,27 @@ class PassivityController:
         last = S_GRID.size - 1
         best = np.where(ok.any(axis=1), last - np.argmax(ok[:, ::-1], axis=1), last - np.argmax(e_pred[:, ::-1], axis=1))
         return S_GRID[best]
+
+
+# --------------------------------------------------------------------------- the exo's guard
+class ReferenceExoGuard(ExoGuard):
+    """``ExoGuard`` with its vectorised ``torque_nm``."""
+
+    def torque_nm(self, requested_nm, q_rad, v_rad_s, stamp_s: float) -> tuple[np.ndarray, list[dict]]:
+        q, v = np.asarray(q_rad, dtype=float), np.asarray(v_rad_s, dtype=float)
+        events = []
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            event = self.estop.trigger(stamp_s, "exo", "non-finite encoder reading")
+            events += [event] if event else []
+        elif np.any(np.abs(v) > self.speed):
+            axes = np.flatnonzero(np.abs(v) > self.speed).tolist()
+            event = self.estop.trigger(stamp_s, "exo", f"actuators {axes} faster than the velocity limit")
+            events += [event] if event else []
+        if self.estop.latched:
+            return np.zeros(uhex.N_ACTUATORS), events
+        req = np.asarray(requested_nm, dtype=float)
+        tau = np.clip(req, -self.torque, self.torque)
+        outward = ((q > self.upper) & (tau > 0)) | ((q < self.lower) & (tau < 0))
+        tau = np.where(outward, 0.0, tau)
+        events += self._clip.update(np.abs(req) > self.torque, stamp_s) + self._range.update(outward, stamp_s)
+        return tau, events

@@ -11,6 +11,7 @@ from hardware.uhex_kinematics import HUMAN_LOWER_RAD, HUMAN_UPPER_RAD, UHexKinem
 from teleop.bus import codec
 from teleop.errors import CodecError, TeleopConfigError
 from teleop.passivity import PassivityConfig, PassivityController
+from teleop.safety import ExoGuard, ExoLimits
 from tests import reference_formulations as ref
 
 
@@ -132,3 +133,29 @@ def test_joint_state_decoding_with_kept_layouts_equals_the_general_decoder(rng):
     broken[16] = 0x41  # the frame id's terminator, same size: the kept layout does not apply
     with pytest.raises(CodecError, match="terminator"):
         codec.decode_joint_state(bytes(broken))
+
+
+@pytest.mark.parametrize("limits", [ExoLimits(), ExoLimits(torque_max_nm=(0.1, 0.2, 0.3, 0.4, 0.5), velocity_max_rad_s=2.0,
+                                                         position_min_rad=-0.1, position_max_rad=(1.0, 1.2, 0.9, 1.1, 1.0))])
+def test_exo_guard_is_identical_to_the_vectorised_form(rng, limits):
+    """Torques, events and e-stop state on random requests (within, past the limits, -0.0),
+    positions inside and beyond the range, runaways and non-finite readings, and resets."""
+    fast, slow = ExoGuard(limits), ref.ReferenceExoGuard(limits)
+    for k in range(3000):
+        req = rng.normal(0.0, 0.3, 5) * rng.choice([0.1, 1.0, 5.0])
+        req[rng.random(5) < 0.1] = -0.0
+        q, v = rng.uniform(-0.3, 1.4, 5), rng.normal(0.0, 0.5, 5)
+        if k % 97 == 0:
+            v[rng.integers(5)] = rng.choice([40.0, np.nan, np.inf])
+        if k % 89 == 0:
+            q[rng.integers(5)] = np.nan
+        if k % 13 == 0:
+            req[rng.integers(5)] = np.nan
+        (tf, ef), (ts, es) = fast.torque_nm(req, q, v, k * 1e-3), slow.torque_nm(req, q, v, k * 1e-3)
+        np.testing.assert_array_equal(tf, ts)
+        assert np.array_equal(np.signbit(tf), np.signbit(ts)) and tf.dtype == ts.dtype
+        assert ef == es and fast.estop.latched == slow.estop.latched
+        if fast.estop.latched and k % 5 == 0:
+            assert fast.estop.reset(k * 1e-3, "test") == slow.estop.reset(k * 1e-3, "test")
+    assert fast.estop.stops == slow.estop.stops > 3 and fast._clip.total == slow._clip.total > 0
+    assert fast._range.total == slow._range.total

@@ -65,7 +65,6 @@ class ExoNodeConfig:
     command_timeout_s: float = 0.05
 
 
-
 class ExoNode(DeviceNode):
     """Wraps any ``ExoDriver``; brings it to READY on construction (connect, calibrate)."""
 
@@ -106,7 +105,8 @@ class ExoNode(DeviceNode):
         applied = self.driver.write(ExoCommand(motor_torque_nm=safe_nm, stamp_s=now_s))
         if port is not None:
             port.applied(applied.values)
-        self.clipped += int(applied.any_clipped or bool(np.any(np.abs(tau_nm) > self.guard.torque)))
+        self.clipped += int(applied.any_clipped or any(abs(t) > lim for t, lim in zip(
+            np.asarray(tau_nm, dtype=float).tolist(), self.guard.torque.tolist())))
         self.last_torque_nm = applied.values
 
     def _safe_state(self, now_s: float) -> None:
