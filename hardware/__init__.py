@@ -19,11 +19,11 @@ from hardware.registry import (
     open_exo_driver,
     open_hand_driver,
 )
-from hardware.types import Applied, ExoCommand, ExoState, HandCommand, HandState
+from hardware.types import Applied, ExoCommand, ExoState, HandCommand, HandState, all_finite
 
 __all__ = [
     "Applied", "Clock", "ConnectionLostError", "Driver", "DriverNotFoundError", "DriverState",
     "DriverStateError", "ExoCommand", "ExoDriver", "ExoState", "HandCommand", "HandDriver",
     "HandState", "HardwareError", "InvalidCommandError", "SimClock", "SimulatedDevice", "WallClock",
-    "exo_driver_names", "hand_driver_names", "open_exo_driver", "open_hand_driver",
+    "all_finite", "exo_driver_names", "hand_driver_names", "open_exo_driver", "open_hand_driver",
 ]

@@ -78,6 +78,14 @@ class Applied:
         return any(np.asarray(self.clipped).ravel().tolist())
 
 
+def all_finite(values) -> bool:
+    """Every entry of ``values`` is finite. A finite sum says so in a microsecond (an inf or a
+    NaN anywhere makes the sum inf or NaN), where numpy's check costs several on a few values
+    (these run every cycle); only a sum that overflows is checked entry by entry."""
+    a = np.asarray(values, dtype=float)
+    return math.isfinite(sum(a.ravel().tolist())) or bool(np.isfinite(a).all())
+
+
 def checked_vector(values, n: int, what: str) -> np.ndarray:
     """``values`` as a float64 (n,) array; raises ``InvalidCommandError`` for a wrong
     length, a non-numeric entry, NaN or infinity, saying what was expected and what came."""
@@ -87,7 +95,7 @@ def checked_vector(values, n: int, what: str) -> np.ndarray:
         raise InvalidCommandError(f"{what}: expected {n} numbers, got {values!r} ({exc})") from None
     if v.shape != (n,):
         raise InvalidCommandError(f"{what}: expected {n} values, got {v.size}")
-    if math.isfinite(sum(v.tolist())):  # all finite (checked in µs: these run every cycle)
+    if all_finite(v):
         return v
     bad = ~np.isfinite(v)
     if bad.any():

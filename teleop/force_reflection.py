@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hardware import svh, uhex
+from hardware import all_finite, svh, uhex
 from hardware.config import dataclass_kwargs
 from teleop.calibration import read_toml_table
 from teleop.errors import CalibrationError, TeleopConfigError
@@ -131,7 +131,7 @@ class ForceReflection:
     def joint_torques(self, current_a) -> np.ndarray:
         """Hand joint torques (9,) [N m] from the channel currents (9,) [A]."""
         i = np.asarray(current_a, dtype=float).reshape(-1)
-        if i.shape != (svh.N_CHANNELS,) or not np.all(np.isfinite(i)):
+        if i.shape != (svh.N_CHANNELS,) or not all_finite(i):
             raise TeleopConfigError(f"ForceReflection: expected {svh.N_CHANNELS} finite currents [A], got {current_a!r}")
         x = i - self._i0
         return self._k * np.sign(x) * np.maximum(np.abs(x) - self._db, 0.0)
@@ -139,7 +139,7 @@ class ForceReflection:
     def reflect(self, tau_channel_nm) -> np.ndarray:
         """Desired operator joint torques (14,) [N m] from hand joint torques (9,) [N m]."""
         tau = np.asarray(tau_channel_nm, dtype=float).reshape(-1)
-        if tau.shape != (svh.N_CHANNELS,) or not np.all(np.isfinite(tau)):
+        if tau.shape != (svh.N_CHANNELS,) or not all_finite(tau):
             raise TeleopConfigError(f"ForceReflection: expected {svh.N_CHANNELS} finite torques [N m], got {tau_channel_nm!r}")
         raw = -self.joint_gain * (self.jacobian.T @ tau)
         lim = self.config.max_operator_torque_nm

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hardware import uhex
+from hardware import all_finite, uhex
 from hardware.config import dataclass_kwargs
 from teleop.calibration import read_toml_table
 from teleop.errors import TeleopConfigError
@@ -117,14 +117,14 @@ class NullSpaceSolver:
         for finger, jac in zip(uhex.FINGERS, jacobians):
             j = np.asarray(jac, dtype=float).reshape(-1)
             n = len(uhex.FINGER_JOINTS[finger])
-            if j.shape != (n,) or not np.all(np.isfinite(j)):
+            if j.shape != (n,) or not all_finite(j):
                 raise TeleopConfigError(f"NullSpaceSolver: the {finger} Jacobian must be {n} finite numbers, got {jac!r}")
             out.append(j)
         return out
 
     def solve_detailed(self, tau_desired_14, q14_rad=None, jacobians=None) -> RenderingResult:
         tau_d = np.asarray(tau_desired_14, dtype=float).reshape(-1)
-        if tau_d.shape != (uhex.N_JOINTS,) or not np.all(np.isfinite(tau_d)):
+        if tau_d.shape != (uhex.N_JOINTS,) or not all_finite(tau_d):
             raise TeleopConfigError(f"NullSpaceSolver: expected {uhex.N_JOINTS} finite desired joint torques [N m], got {tau_desired_14!r}")
         j = np.concatenate(self._jacobians(q14_rad, jacobians))  # (14,): the block diagonal's blocks
         w = self._w

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hardware import svh, uhex
+from hardware import all_finite, svh, uhex
 from hardware.uhex_config import UHexConfig
 
 #: e-stop messages on ``exograsp/safety/estop`` (JSON): {"action": "stop" | "reset", "source", "reason"}
@@ -198,7 +198,7 @@ class ExoGuard:
         axis in scalars: numpy's clip and where cost more than the law on 5 values)."""
         q, v = (np.asarray(x, dtype=float).tolist() for x in (q_rad, v_rad_s))
         events, fast = [], [i for i, (x, s) in enumerate(zip(v, self.speed.tolist())) if abs(x) > s]
-        if not (math.isfinite(sum(q) + sum(v)) or (np.all(np.isfinite(q)) and np.all(np.isfinite(v)))):
+        if not (all_finite(q) and all_finite(v)):
             event = self.estop.trigger(stamp_s, "exo", "non-finite encoder reading")
             events += [event] if event else []
         elif fast:

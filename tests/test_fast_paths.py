@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hardware import uhex
+from hardware import all_finite, uhex
 from hardware.uhex_kinematics import HUMAN_LOWER_RAD, HUMAN_UPPER_RAD, UHexKinematics
 from teleop.bus import codec
 from teleop.errors import CodecError, TeleopConfigError
@@ -159,3 +159,10 @@ def test_exo_guard_is_identical_to_the_vectorised_form(rng, limits):
             assert fast.estop.reset(k * 1e-3, "test") == slow.estop.reset(k * 1e-3, "test")
     assert fast.estop.stops == slow.estop.stops > 3 and fast._clip.total == slow._clip.total > 0
     assert fast._range.total == slow._range.total
+
+
+def test_all_finite_agrees_with_numpy(rng):
+    cases = [np.zeros(0), np.zeros(5), rng.normal(size=14), [1e308, 1e308], [np.inf], [0.0, -np.inf], [np.nan, 1.0],
+             rng.normal(size=(3, 4)), [1e308, -1e308, np.nan], [[1.0, np.nan]], (1, 2, 3)]
+    for x in cases:
+        assert all_finite(x) == bool(np.all(np.isfinite(np.asarray(x, dtype=float)))), x

@@ -26,7 +26,7 @@ from collections import deque
 
 import numpy as np
 
-from hardware import svh, uhex
+from hardware import all_finite, svh, uhex
 from hardware.clock import Clock
 from teleop.bus import topics
 from teleop.errors import TeleopConfigError
@@ -177,7 +177,7 @@ class HandChannelPort:
     def observe(self, state, now_s: float) -> None:
         """Book the last step of the channel's hand-side port, ``(target written, contact torque)``."""
         i = np.asarray(state.channel_current_a, dtype=float)
-        if self._written is not None and i.shape == (svh.N_CHANNELS,) and np.all(np.isfinite(i)):
+        if self._written is not None and i.shape == (svh.N_CHANNELS,) and all_finite(i):
             self.slave.observe(self._written, self._torques(i))
         elif self._written is not None:  # a bad sample is not booked (the next valid one books the whole step)
             self.refused += 1

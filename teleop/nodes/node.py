@@ -14,7 +14,7 @@ import numpy as np
 
 from hardware.clock import Clock
 from hardware.driver import Driver, DriverState, SimulatedDevice
-from hardware.errors import HardwareError
+from hardware import HardwareError, all_finite
 
 from teleop.bus import codec, topics
 from teleop.bus import LocalBus, ZenohBus
@@ -233,7 +233,7 @@ class JointCommandInbox:
             reordered = np.empty(n)
             reordered[order] = values
             values = reordered
-        if not np.all(np.isfinite(values)):
+        if not all_finite(values):
             raise codec.CodecError(
                 f"{self.key}: '{field}' entries {np.flatnonzero(~np.isfinite(values)).tolist()} "
                 "are NaN or infinite"
