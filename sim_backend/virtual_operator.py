@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hardware import uhex
+from hardware import all_finite, uhex
 from hardware.config import dataclass_kwargs, read_toml_table
 from hardware.uhex import HUMAN_LOWER_RAD, HUMAN_UPPER_RAD
 from sim_backend.errors import SimExoError
@@ -82,6 +82,7 @@ class OperatorConfig:
 #: Per finger (``uhex.FINGERS`` order), the indices of its joints in ``uhex.JOINT_NAMES``.
 _FINGER_JOINT_INDEX = tuple(np.array([uhex.joint_index(f"{f}_{j}") for j in uhex.FINGER_JOINTS[f]])
                             for f in uhex.FINGERS)
+_LOWER, _UPPER = HUMAN_LOWER_RAD.tolist(), HUMAN_UPPER_RAD.tolist()
 
 
 def _min_jerk(s: float) -> float:
@@ -109,6 +110,8 @@ class VirtualOperator:
         self._k = self._vec(cfg.stiffness_nm_per_rad, "stiffness_nm_per_rad")
         self._b = self._vec(cfg.damping_nm_s_per_rad, "damping_nm_s_per_rad")
         self._i = self._vec(cfg.inertia_kg_m2, "inertia_kg_m2")
+        self._den: tuple = (None, None)  # (dt_s, the implicit step's denominator I / dt + b + k dt)
+        self._close_goal_of: tuple = (None, None)  # (episode, its close goal)
         self.library = library or PostureLibrary()
         self.program = load_program(program, self.library) if isinstance(program, str) else program
         self.waiting = False
@@ -192,16 +195,20 @@ class VirtualOperator:
         ep = self._ep
         if not ep.step.require_force:
             return ep.target
+        if self._close_goal_of[0] is ep:  # (the same every step of an episode)
+            return self._close_goal_of[1]
         delta = ep.target - ep.preshape
         over = np.radians(ep.step.overshoot_deg) * np.sign(delta) * (np.abs(delta) > np.radians(2.0))
-        return np.clip(ep.target + over, HUMAN_LOWER_RAD, HUMAN_UPPER_RAD)
+        self._close_goal_of = (ep, np.clip(ep.target + over, HUMAN_LOWER_RAD, HUMAN_UPPER_RAD))
+        return self._close_goal_of[1]
 
     def _felt_fingers(self) -> int:
         step = self._ep.step
+        tau, qd = self.tau_ext_nm.tolist(), self.qd_rad_s.tolist()  # (scalars: 5 fingers every 1 ms step)
         n = 0
         for idx in _FINGER_JOINT_INDEX:
-            if (np.max(np.abs(self.tau_ext_nm[idx])) >= step.firm_torque_nm
-                    and np.max(np.abs(self.qd_rad_s[idx])) < step.stall_velocity_rad_s):
+            if (max(abs(tau[i]) for i in idx) >= step.firm_torque_nm
+                    and max(abs(qd[i]) for i in idx) < step.stall_velocity_rad_s):
                 n += 1
         return n
 
@@ -277,14 +284,17 @@ class VirtualOperator:
         if dt_s <= 0:
             raise SimExoError(f"VirtualOperator.step: dt_s must be > 0, got {dt_s}")
         tau = np.zeros(uhex.N_JOINTS) if tau_ext_nm is None else np.asarray(tau_ext_nm, dtype=float)
-        if tau.shape != (uhex.N_JOINTS,) or not np.all(np.isfinite(tau)):
+        if tau.shape != (uhex.N_JOINTS,) or not all_finite(tau):
             raise SimExoError(f"VirtualOperator.step: expected 14 finite joint torques, got {tau_ext_nm!r}")
         self.tau_ext_nm = tau
         self._update_intention()
         q, qd = self.q_rad, self.qd_rad_s
-        lim = -self.config.limit_stiffness_nm_per_rad * (np.maximum(q - HUMAN_UPPER_RAD, 0.0)
-                                                         + np.minimum(q - HUMAN_LOWER_RAD, 0.0))
-        num = self._i * qd / dt_s + self._k * (self.q_ref_rad - q) + tau + lim
-        self.qd_rad_s = num / (self._i / dt_s + self._b + self._k * dt_s)
+        num = self._i * qd / dt_s + self._k * (self.q_ref_rad - q) + tau
+        if not all(lo <= x <= hi for lo, x, hi in zip(_LOWER, q.tolist(), _UPPER)):  # (inside: the stops add -0.0)
+            num += -self.config.limit_stiffness_nm_per_rad * (np.maximum(q - HUMAN_UPPER_RAD, 0.0)
+                                                              + np.minimum(q - HUMAN_LOWER_RAD, 0.0))
+        if self._den[0] != dt_s:  # (the same dt every step)
+            self._den = (dt_s, self._i / dt_s + self._b + self._k * dt_s)
+        self.qd_rad_s = num / self._den[1]
         self.q_rad = q + dt_s * self.qd_rad_s
         self.t_s += dt_s
