@@ -99,7 +99,7 @@ class SlewLimiter(_Stage):
 
     def _advance(self, y, x, dt_s):
         max_step = self.rate_limit_rad_s * dt_s
-        return y + np.clip(x - y, -max_step, max_step)
+        return y + np.minimum(np.maximum(x - y, -max_step), max_step)  # (np.clip, at half its cost)
 
 
 class TargetFilter:

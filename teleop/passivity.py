@@ -223,8 +223,8 @@ class PortResponse:
         wound = trace > self.p_trace_max  # no excitation (a port at rest): forgetting would blow P up
         if wound.any():
             self.p[wound] *= (self.p_trace_max[wound] / trace[wound])[:, None, None]
-        relaxed = np.maximum(2.0 * self.theta[:, 2], self.kappa * KAPPA_DECAY)
-        self.kappa = np.maximum(np.maximum(relaxed, KAPPA_MIN), self.kappa_floor)
+        self.kappa = np.array([max(max(max(2.0 * t, k * KAPPA_DECAY), KAPPA_MIN), lo) for t, k, lo in  # relaxed
+                               zip(self.theta[:, 2].tolist(), self.kappa.tolist(), self.kappa_floor.tolist())])
         phi[:, 3:], phi[:, 1] = phi[:, 2:4], phi[:, 0]  # the next regressor, tau(n) to fill in
         phi[:, 0], phi[:, 2] = v, 0.0
         return self.kappa
