@@ -1,7 +1,9 @@
 """The hot-path laws as they were before issue 15 made the shared 1 kHz loop cheap
 (commit 37bde11), kept verbatim as references: ``tests/test_fast_paths.py`` runs them and the
-optimised code on the same random inputs and asks for equal results (to 1e-12 where
-not bit-identical)."""
+optimised code on the same random inputs and asks for bit-identical results (the brief allowed
+1e-12, but a lockstep session amplifies a last-bit difference into visible ones: a first-order
+warm start of the closure's Newton, converged to the same 1e-13, moved a 6 s session's hand
+currents by up to 0.9 A)."""
 
 from __future__ import annotations
 
@@ -12,8 +14,8 @@ import numpy as np
 from hardware import uhex
 from hardware.uhex_kinematics import FingerLinkage, UHexKinematics
 from teleop.errors import TeleopConfigError
-from teleop.safety import ExoGuard
 from teleop.passivity import DAMPING_CAP_OF_M, KAPPA_DECAY, KAPPA_MIN, P_TRACE_GROWTH, S_GRID, S_RISE, PassivityConfig
+from teleop.safety import ExoGuard
 
 
 # --------------------------------------------------------------------------- U-HEx closure
