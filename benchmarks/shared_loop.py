@@ -52,6 +52,26 @@ def timed_run(duration_s: float, rate_hz: float = 1000.0) -> dict[str, np.ndarra
     return {k: np.asarray(v) for k, v in times.items()}
 
 
+#: (label, file, function) of the parts of a cycle cProfile reports
+PARTS = [("teleop step", "teleop_node.py", "step"), ("  force path (_reflect)", "teleop_node.py", "_reflect"),
+         ("  hand_command", "laws.py", "hand_command"), ("exo node command path", "exo_node.py", "_command"),
+         ("  passivity port filter", "ports.py", "filter"), ("    RLS update", "passivity.py", "update"),
+         ("    PC control", "passivity.py", "control"), ("  guard", "safety.py", "torque_nm"),
+         ("every inbox's fresh()", "node.py", "fresh"), ("sim read", "sim_exo.py", "_do_read"),
+         ("sim advance", "sim_exo.py", "advance"), ("closure solves (sim + law)", "uhex_kinematics.py", "torque_jacobians"),
+         ("  Newton", "uhex_kinematics.py", "_newton")]
+
+
+def parts_ms(stats: pstats.Stats, cycles: int) -> list[tuple[str, float]]:
+    """Cumulative time per cycle [ms] of each of ``PARTS``."""
+    total = dict.fromkeys([label for label, _, _ in PARTS], 0.0)
+    for (path, _line, name), (_cc, _nc, _tt, cumtime, _callers) in stats.stats.items():
+        for label, file, function in PARTS:
+            if path.endswith(file) and name == function:
+                total[label] += cumtime
+    return [(label, 1e3 * t / cycles) for label, t in total.items()]
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds [s]")
@@ -75,8 +95,12 @@ def main(argv: list[str]) -> int:
             cycles = s.run(args.duration).cycles
             prof.disable()
         out = io.StringIO()
-        pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(args.profile)
-        print(f"cProfile, {cycles} cycles (divide by them for per cycle):")
+        stats = pstats.Stats(prof, stream=out)
+        print(f"cProfile, {cycles} cycles, cumulative time per cycle [ms] (with the profiler's overhead):")
+        for label, ms in parts_ms(stats, cycles):
+            print(f"  {label:36s} {ms:.3f}")
+        stats.sort_stats("tottime").print_stats(args.profile)
+        print(f"the top {args.profile} by own time (divide by {cycles} for per cycle):")
         print(out.getvalue())
     return 0
 

@@ -1,7 +1,7 @@
 """The hot-path laws as they were before issue 15 made the shared 1 kHz loop cheap
 (commit 37bde11), kept verbatim as references: ``tests/test_fast_paths.py`` runs them and the
-optimised code on the same random inputs and asks for bit-identical results (the brief allowed
-1e-12, but a lockstep session amplifies a last-bit difference into visible ones: a first-order
+optimised code on the same random inputs and asks for bit-identical results (1e-12 would do
+for one call, but a lockstep session amplifies a last-bit difference into visible ones: a first-order
 warm start of the closure's Newton, converged to the same 1e-13, moved a 6 s session's hand
 currents by up to 0.9 A)."""
 
