@@ -6,6 +6,7 @@ driver clock's time at which the values were sampled (or the command was applied
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,7 +75,15 @@ class Applied:
 
     @property
     def any_clipped(self) -> bool:
-        return bool(np.any(self.clipped))
+        return any(np.asarray(self.clipped).ravel().tolist())
+
+
+def all_finite(values) -> bool:
+    """Every entry of ``values`` is finite. A finite sum says so in a microsecond (an inf or a
+    NaN anywhere makes the sum inf or NaN), where numpy's check costs several on a few values
+    (these run every cycle); only a sum that overflows is checked entry by entry."""
+    a = np.asarray(values, dtype=float)
+    return math.isfinite(sum(a.ravel().tolist())) or bool(np.isfinite(a).all())
 
 
 def checked_vector(values, n: int, what: str) -> np.ndarray:
@@ -86,6 +95,8 @@ def checked_vector(values, n: int, what: str) -> np.ndarray:
         raise InvalidCommandError(f"{what}: expected {n} numbers, got {values!r} ({exc})") from None
     if v.shape != (n,):
         raise InvalidCommandError(f"{what}: expected {n} values, got {v.size}")
+    if all_finite(v):
+        return v
     bad = ~np.isfinite(v)
     if bad.any():
         raise InvalidCommandError(
