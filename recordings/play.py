@@ -13,7 +13,9 @@ view, the recorder or any bus tool then sees the session as it happened.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from collections import deque
 from pathlib import Path
 from typing import Sequence
 
@@ -23,14 +25,56 @@ from teleop.bus import ZenohBus, bus_config_from_args
 from teleop.bus.transport import add_bus_arguments
 
 
+#: Scheduling constants [s]: spin the last ``SPIN_S`` before a put (a sleep wakes late by up to
+#: the timer slack, ~0.1 ms); read up to ``AHEAD_S`` of the file ahead of the clock, only while the
+#: next put is further away than the longest read yet (a chunk: ~1.5 ms) unless fewer than
+#: ``MIN_AHEAD_S`` are buffered; hold at most ``MAX_AHEAD`` messages; the GIL switch interval
+#: during play (CPython's 5 ms would let another thread of the process delay a put that long).
+SPIN_S, AHEAD_S, MIN_AHEAD_S, MAX_AHEAD, SWITCH_INTERVAL_S = 2e-4, 0.5, 5e-3, 20_000, 1e-4
+
+
+class _ReadAhead:
+    """The messages of one pass, read ahead of their put time: ``(offset_s, topic, data)`` with
+    ``offset_s = (log_time - log_time_0) / rate`` in ``buf``; ``fill(now_s, next_put_s)`` reads
+    while it can without making the next put late (module constants)."""
+
+    def __init__(self, messages, rate: float) -> None:
+        self._it, self._rate = iter(messages), rate
+        self.buf: deque[tuple[float, str, bytes]] = deque()
+        self._first_ns: int | None = None
+        self.done, self.longest_read_s = False, 0.0
+
+    def _read_one(self) -> None:
+        t = time.perf_counter()
+        raw = next(self._it, None)
+        self.longest_read_s = max(self.longest_read_s, time.perf_counter() - t)
+        if raw is None:
+            self.done = True
+            return
+        if self._first_ns is None:
+            self._first_ns = raw.log_time_ns
+        self.buf.append(((raw.log_time_ns - self._first_ns) * 1e-9 / self._rate, raw.topic, raw.data))
+
+    def fill(self, elapsed_s: float, slack_until_s: float | None) -> None:
+        """Read until ``AHEAD_S`` past ``elapsed_s`` (the pass's clock) is buffered; with
+        ``slack_until_s`` (perf_counter time of the next put) stop while the next read could
+        overrun it, unless less than ``MIN_AHEAD_S`` is buffered."""
+        buf, clock = self.buf, time.perf_counter
+        while not self.done and len(buf) < MAX_AHEAD and (not buf or buf[-1][0] < elapsed_s + AHEAD_S):
+            if (slack_until_s is not None and buf and buf[-1][0] >= elapsed_s + MIN_AHEAD_S
+                    and slack_until_s - clock() < max(5e-4, 1.5 * self.longest_read_s)):
+                return
+            self._read_one()
+
+
 def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics: Sequence[str] | None = None,
          stop=None, lossless: bool = True) -> int:
     """Publish ``path`` on ``bus`` (module docstring); returns the messages put. ``stop()``
-    true ends it (checked between messages)."""
+    true ends it (checked before each put)."""
     if not rate > 0:
         raise RecordingError(f"--rate must be > 0, got {rate}")
     publishers: dict[str, object] = {}
-    sent = 0
+    sent, clock, switch_s = 0, time.perf_counter, sys.getswitchinterval()
     with Recording(path) as rec:
         unknown = [t for t in topics or () if t not in rec.channels]
         if unknown:
@@ -38,24 +82,30 @@ def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics
                                  f"{', '.join(rec.channels)}")
         for topic in topics or rec.channels:  # declared before the clock starts: none is declared mid-schedule
             publishers[topic] = bus.publisher(topic, lossless=lossless)
-        while True:
-            first_ns, t0 = None, time.perf_counter()
-            for raw in rec.raw_messages(list(topics) if topics else None):
-                if stop is not None and stop():
+        puts = {k: p.put for k, p in publishers.items()}
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        try:
+            while True:
+                ahead = _ReadAhead(rec.raw_messages(list(topics) if topics else None), rate)
+                ahead.fill(0.0, None)  # the first AHEAD_S read before the clock starts
+                buf, t0, sent_before = ahead.buf, clock(), sent
+                while buf:
+                    offset_s, topic, data = buf[0]
+                    due = t0 + offset_s
+                    if not ahead.done:
+                        ahead.fill(clock() - t0, due)
+                    while (remaining := due - clock()) > 0:  # sleep, then spin the last SPIN_S
+                        if remaining > SPIN_S:
+                            time.sleep(remaining - SPIN_S)
+                    if stop is not None and stop():
+                        return sent
+                    buf.popleft()
+                    puts[topic](data)
+                    sent += 1
+                if not loop or sent == sent_before:  # an empty selection does not spin forever
                     return sent
-                if first_ns is None:
-                    first_ns = raw.log_time_ns
-                due = t0 + (raw.log_time_ns - first_ns) * 1e-9 / rate
-                delay = due - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
-                pub = publishers.get(raw.topic)
-                if pub is None:
-                    pub = publishers[raw.topic] = bus.publisher(raw.topic, lossless=lossless)
-                pub.put(raw.data)
-                sent += 1
-            if not loop:
-                return sent
+        finally:
+            sys.setswitchinterval(switch_s)
 
 
 def add_play_parser(sub, handler) -> None:
