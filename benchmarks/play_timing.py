@@ -19,7 +19,10 @@ the file's first message. Cases:
 
 For the child-process cases the player also saves the time of each put, so its own schedule
 error (put time against due time, ``p_m - p_0 - (l_m - l_0)``) is given beside the arrival's.
-Printed per case: p50/p99/max of ``|e|`` [ms] and the share over 1 ms, with the load average.
+Printed per case: p50/p99/max of ``|e|`` [ms] and the share over 1 ms, with the load average;
+``--fifo 0,50`` runs every case with the player under the normal scheduler and under ``SCHED_FIFO`` 50
+(``recordings play --fifo-priority``), alternating. The receiving process runs at
+``--receiver-nice`` (-10, as ``exograsp session`` runs its recorder: ``process.recorder_nice``).
 """
 
 from __future__ import annotations
@@ -60,7 +63,7 @@ class Timed:  # the bus, with the time of every put
 with ZenohBus(BusConfig(connect=(sys.argv[2],))) as bus:
     time.sleep(1.0)
     timed = Timed(bus)
-    play(sys.argv[1], timed)
+    play(sys.argv[1], timed, fifo_priority=int(sys.argv[4]))
     time.sleep(0.5)
 np.save(sys.argv[3], np.array(timed.t, dtype=np.int64))
 """
@@ -119,13 +122,13 @@ def by_topic(keys, times) -> dict[str, list[int]]:
     return out
 
 
-def run_local(path: Path, out: Path) -> dict[str, np.ndarray]:
+def run_local(path: Path, out: Path, fifo: int = 0) -> dict[str, np.ndarray]:
     from recordings.play import play
 
     dst = out / "local.mcap"
     with LocalBus() as bus:
         recorder = Recorder(bus, dst, META)
-        play(path, bus)
+        play(path, bus, fifo_priority=fifo)
         recorder.close()
     topics, log_ns = source(path)
     got_topics, got_ns = source(dst)
@@ -141,7 +144,7 @@ def _free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def run_remote(path: Path, out: Path, receiver: str) -> dict[str, np.ndarray]:
+def run_remote(path: Path, out: Path, receiver: str, fifo: int = 0, receiver_nice: int = 0) -> dict[str, np.ndarray]:
     endpoint = _free_endpoint()
     if receiver == "record":
         cmd = [sys.executable, "-m", "exograsp", "record", "--out", str(out), "--listen", endpoint,
@@ -150,12 +153,13 @@ def run_remote(path: Path, out: Path, receiver: str) -> dict[str, np.ndarray]:
     else:
         cmd = [sys.executable, "-c", SUBSCRIBER, endpoint, str(out / "sub.npz")]
         ready = "listening"
-    rec = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=ENV)
+    rec = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=ENV,
+                           preexec_fn=(lambda: os.nice(receiver_nice)) if receiver_nice else None)
     if ready not in rec.stdout.readline():
         rec.kill()
         raise SystemExit(f"{receiver} did not start")
     puts = out / "puts.npy"
-    player = subprocess.run([sys.executable, "-c", PLAYER, str(path), endpoint, str(puts)],
+    player = subprocess.run([sys.executable, "-c", PLAYER, str(path), endpoint, str(puts), str(fifo)],
                             capture_output=True, text=True, env=ENV)
     time.sleep(1.0)
     rec.send_signal(signal.SIGINT)
@@ -176,13 +180,17 @@ def run_remote(path: Path, out: Path, receiver: str) -> dict[str, np.ndarray]:
 
 
 def summary(err_ms: np.ndarray) -> str:
-    a = np.abs(err_ms)
+    """``|e|`` p50/p99/max and share > 1 ms; the median of ``e`` (an offset of every message
+    but the first: the first one's own delay) and the p99 of ``|e - median(e)|`` (the spread
+    without that offset)."""
+    a, mid = np.abs(err_ms), float(np.median(err_ms))
     return (f"p50 {np.percentile(a, 50):.3f} ms, p99 {np.percentile(a, 99):.3f} ms, max {a.max():.2f} ms, "
-            f"{100 * np.mean(a > 1.0):.1f} % > 1 ms (n {a.size})")
+            f"{100 * np.mean(a > 1.0):.1f} % > 1 ms (n {a.size}); median e {mid:+.3f} ms, "
+            f"p99 |e - median| {np.percentile(np.abs(err_ms - mid), 99):.3f} ms")
 
 
-def measure(path: Path, case: str, out: Path) -> dict[str, np.ndarray]:
-    return run_local(path, out) if case == "local" else run_remote(path, out, case)
+def measure(path: Path, case: str, out: Path, fifo: int = 0, receiver_nice: int = 0) -> dict[str, np.ndarray]:
+    return run_local(path, out, fifo) if case == "local" else run_remote(path, out, case, fifo, receiver_nice)
 
 
 def bench(quick: bool):
@@ -205,6 +213,9 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=5.0)
     p.add_argument("--runs", type=int, default=1)
     p.add_argument("--cases", default="local,record,subscriber")
+    p.add_argument("--fifo", default="0", help="player SCHED_FIFO priorities to compare, e.g. 0,50 (0: normal)")
+    p.add_argument("--receiver-nice", type=int, default=-10,
+                   help="niceness of the receiving process (default -10: exograsp session's recorder_nice)")
     p.add_argument("--file", type=Path, default=None, help="play this recording instead of a generated one")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -212,11 +223,12 @@ def main() -> None:
         if args.file is None:
             generate(path, args.seconds)
         for i in range(args.runs):
-            for case in args.cases.split(","):
-                load = os.getloadavg()[0]
-                res = measure(path, case, Path(tmp))
-                for what, err in res.items():
-                    print(f"run {i} {case:10s} {what:7s}: {summary(err)}; load {load:.2f}", flush=True)
+            for fifo in map(int, args.fifo.split(",")):
+                for case in args.cases.split(","):
+                    load = os.getloadavg()[0]
+                    res = measure(path, case, Path(tmp), fifo, args.receiver_nice)
+                    for what, err in res.items():
+                        print(f"run {i} fifo {fifo:2d} {case:10s} {what:7s}: {summary(err)}; load {load:.2f}", flush=True)
 
 
 if __name__ == "__main__":

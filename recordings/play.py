@@ -13,7 +13,9 @@ view, the recorder or any bus tool then sees the session as it happened.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import threading
 import time
 from collections import deque
 from pathlib import Path
@@ -67,12 +69,41 @@ class _ReadAhead:
             self._read_one()
 
 
+#: Niceness given to the process's other threads (Zenoh's) when the player runs under SCHED_FIFO.
+HELPER_NICE = -10
+
+
+def _real_time(priority: int):
+    """Run the calling thread under ``SCHED_FIFO`` ``priority`` (> 0) and the process's other
+    threads at niceness ``HELPER_NICE`` (Zenoh's: a put waits for a lock they hold, so they must
+    win the CPU against other processes quickly, as ``exograsp.node_cli`` does for the nodes);
+    returns the function that gives the thread its policy back (a warning on stderr, and
+    nothing changed, when refused)."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        print(f"warning: cannot run the player under SCHED_FIFO {priority}: {exc}", file=sys.stderr)
+        return lambda: None
+    me = threading.get_native_id()
+    for tid in map(int, os.listdir("/proc/self/task")):
+        try:
+            if tid != me and os.getpriority(os.PRIO_PROCESS, tid) > HELPER_NICE:
+                os.setpriority(os.PRIO_PROCESS, tid, HELPER_NICE)
+        except OSError:  # the thread ended meanwhile, or raising its weight is refused
+            continue
+    return lambda: os.sched_setscheduler(0, policy, param)
+
+
 def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics: Sequence[str] | None = None,
-         stop=None, lossless: bool = True) -> int:
+         stop=None, lossless: bool = True, fifo_priority: int = 0) -> int:
     """Publish ``path`` on ``bus`` (module docstring); returns the messages put. ``stop()``
-    true ends it (checked before each put)."""
+    true ends it (checked before each put). ``fifo_priority`` > 0: the calling thread plays
+    under ``SCHED_FIFO`` at that priority (other processes then cannot delay a put)."""
     if not rate > 0:
         raise RecordingError(f"--rate must be > 0, got {rate}")
+    if not (isinstance(fifo_priority, int) and 0 <= fifo_priority <= 99):
+        raise RecordingError(f"--fifo-priority must be an integer 0-99, got {fifo_priority!r}")
     publishers: dict[str, object] = {}
     sent, clock, switch_s = 0, time.perf_counter, sys.getswitchinterval()
     with Recording(path) as rec:
@@ -84,6 +115,7 @@ def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics
             publishers[topic] = bus.publisher(topic, lossless=lossless)
         puts = {k: p.put for k, p in publishers.items()}
         sys.setswitchinterval(SWITCH_INTERVAL_S)
+        restore = _real_time(fifo_priority) if fifo_priority else (lambda: None)
         try:
             while True:
                 ahead = _ReadAhead(rec.raw_messages(list(topics) if topics else None), rate)
@@ -105,6 +137,7 @@ def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics
                 if not loop or sent == sent_before:  # an empty selection does not spin forever
                     return sent
         finally:
+            restore()
             sys.setswitchinterval(switch_s)
 
 
@@ -120,6 +153,9 @@ def add_play_parser(sub, handler) -> None:
     p.add_argument("--topic-qos", action="store_true",
                    help="publish with each topic's own QoS (loop topics: best effort, congestion drop) instead of "
                         "lossless (reliable, congestion block: the default)")
+    p.add_argument("--fifo-priority", type=int, default=0, metavar="N",
+                   help="play under the real-time SCHED_FIFO policy at priority N (1-99; needs the right to: "
+                        "root or CAP_SYS_NICE): other processes then cannot delay a put (default 0: normal)")
     add_bus_arguments(p)
     p.set_defaults(func=handler(_play_cli))
 
@@ -128,7 +164,8 @@ def _play_cli(args: argparse.Namespace) -> int:
     with ZenohBus(bus_config_from_args(args)) as bus:
         time.sleep(1.0)  # let subscribers find the new session before the first message
         try:
-            sent = play(args.file, bus, rate=args.rate, loop=args.loop, topics=args.topics, lossless=not args.topic_qos)
+            sent = play(args.file, bus, rate=args.rate, loop=args.loop, topics=args.topics, lossless=not args.topic_qos,
+                        fifo_priority=args.fifo_priority)
         except KeyboardInterrupt:
             return 130
     print(f"played {sent} messages of {args.file}")

@@ -66,7 +66,7 @@ def test_play_rate_loop_and_topics_and_bad_input(tmp_path):
 
 def test_played_topics_are_published_lossless_on_zenoh():
     """The loop topics' own QoS drops under congestion (best effort); what play declares is
-    reliable with congestion block, the topic's priority kept."""
+    reliable with congestion block, batched, the topic's priority kept."""
     import zenoh
 
     with ZenohBus(BusConfig(listen=(f"tcp/127.0.0.1:{free_port()}",))) as bus:
@@ -77,3 +77,6 @@ def test_played_topics_are_published_lossless_on_zenoh():
         assert played._pub.congestion_control == zenoh.CongestionControl.BLOCK
         assert played._pub.reliability == zenoh.Reliability.RELIABLE
         assert played._pub.priority == own._pub.priority
+        # batched: an express put takes a whole batch of its priority's 2-deep queue, so a burst of
+        # three on one priority would block the player until Zenoh's sending thread ran
+        assert own.qos["express"] and not played.qos["express"]

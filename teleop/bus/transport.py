@@ -143,10 +143,11 @@ def _check_capacity(capacity: int) -> None:
 
 
 class ZenohPublisher:
-    """A declared Zenoh publisher; ``put`` sends one payload, ``count`` counts the puts."""
+    """A declared Zenoh publisher; ``put`` sends one payload, ``count`` counts the puts, ``qos``
+    is what it was declared with (``teleop.bus.topics.qos`` keys)."""
 
-    def __init__(self, key: str, publisher) -> None:
-        self.key, self._pub, self.count = key, publisher, 0
+    def __init__(self, key: str, publisher, qos: dict | None = None) -> None:
+        self.key, self._pub, self.count, self.qos = key, publisher, 0, dict(qos or {})
 
     def put(self, payload: bytes) -> None:
         self._pub.put(payload)
@@ -214,9 +215,13 @@ class ZenohBus(_BusBase):
         """The underlying ``zenoh.Session`` (for tools that need more than put/subscribe)."""
         return self._session
 
-    def publisher(self, key: str, *, lossless: bool = False) -> ZenohPublisher:  # lossless: reliable + block
+    def publisher(self, key: str, *, lossless: bool = False) -> ZenohPublisher:
+        """The topic's QoS (``teleop.bus.topics``); ``lossless``: reliable, congestion *block* and
+        batched (not express: an express put takes a whole batch of its priority's queue, 2 deep,
+        so the third put of a burst on one priority would wait for Zenoh's sending thread)."""
         self._check_open()
-        z, q = self._zenoh, {**topics.qos(key), **(dict(reliable=True, congestion_block=True) if lossless else {})}
+        lossless_qos = dict(reliable=True, congestion_block=True, express=False)
+        z, q = self._zenoh, {**topics.qos(key), **(lossless_qos if lossless else {})}
         spec = topics.TOPICS.get(key)
         try:
             pub = self._session.declare_publisher(
@@ -230,7 +235,7 @@ class ZenohBus(_BusBase):
             )
         except z.ZError as exc:
             raise BusError(f"cannot publish on {key!r}: {exc}") from None
-        wrapped = ZenohPublisher(key, pub)
+        wrapped = ZenohPublisher(key, pub, q)
         self._owned.append(wrapped)
         return wrapped
 
