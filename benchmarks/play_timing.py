@@ -22,7 +22,8 @@ error (put time against due time, ``p_m - p_0 - (l_m - l_0)``) is given beside t
 Printed per case: p50/p99/max of ``|e|`` [ms] and the share over 1 ms, with the load average;
 ``--fifo 0,50`` runs every case with the player under the normal scheduler and under ``SCHED_FIFO`` 50
 (``recordings play --fifo-priority``), alternating. The receiving process runs at
-``--receiver-nice`` (-10, as ``exograsp session`` runs its recorder: ``process.recorder_nice``).
+``--receiver-nice`` (-10, as ``exograsp session`` runs its recorder: ``process.recorder_nice``),
+with ``--receiver-fifo N`` under ``chrt -f N``.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ class Timed:  # the bus, with the time of every put
 with ZenohBus(BusConfig(connect=(sys.argv[2],))) as bus:
     time.sleep(1.0)
     timed = Timed(bus)
-    play(sys.argv[1], timed, fifo_priority=int(sys.argv[4]))
+    play(sys.argv[1], timed, **({"fifo_priority": int(sys.argv[4])} if int(sys.argv[4]) else {}))
     time.sleep(0.5)
 np.save(sys.argv[3], np.array(timed.t, dtype=np.int64))
 """
@@ -128,7 +129,7 @@ def run_local(path: Path, out: Path, fifo: int = 0) -> dict[str, np.ndarray]:
     dst = out / "local.mcap"
     with LocalBus() as bus:
         recorder = Recorder(bus, dst, META)
-        play(path, bus, fifo_priority=fifo)
+        play(path, bus, **({"fifo_priority": fifo} if fifo else {}))
         recorder.close()
     topics, log_ns = source(path)
     got_topics, got_ns = source(dst)
@@ -144,7 +145,8 @@ def _free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def run_remote(path: Path, out: Path, receiver: str, fifo: int = 0, receiver_nice: int = 0) -> dict[str, np.ndarray]:
+def run_remote(path: Path, out: Path, receiver: str, fifo: int = 0, receiver_nice: int = 0,
+               receiver_fifo: int = 0) -> dict[str, np.ndarray]:
     endpoint = _free_endpoint()
     if receiver == "record":
         cmd = [sys.executable, "-m", "exograsp", "record", "--out", str(out), "--listen", endpoint,
@@ -153,6 +155,8 @@ def run_remote(path: Path, out: Path, receiver: str, fifo: int = 0, receiver_nic
     else:
         cmd = [sys.executable, "-c", SUBSCRIBER, endpoint, str(out / "sub.npz")]
         ready = "listening"
+    if receiver_fifo:
+        cmd = ["chrt", "-f", str(receiver_fifo), *cmd]
     rec = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=ENV,
                            preexec_fn=(lambda: os.nice(receiver_nice)) if receiver_nice else None)
     if ready not in rec.stdout.readline():
@@ -189,8 +193,11 @@ def summary(err_ms: np.ndarray) -> str:
             f"p99 |e - median| {np.percentile(np.abs(err_ms - mid), 99):.3f} ms")
 
 
-def measure(path: Path, case: str, out: Path, fifo: int = 0, receiver_nice: int = 0) -> dict[str, np.ndarray]:
-    return run_local(path, out, fifo) if case == "local" else run_remote(path, out, case, fifo, receiver_nice)
+def measure(path: Path, case: str, out: Path, fifo: int = 0, receiver_nice: int = 0,
+            receiver_fifo: int = 0) -> dict[str, np.ndarray]:
+    if case == "local":
+        return run_local(path, out, fifo)
+    return run_remote(path, out, case, fifo, receiver_nice, receiver_fifo)
 
 
 def bench(quick: bool):
@@ -216,6 +223,8 @@ def main() -> None:
     p.add_argument("--fifo", default="0", help="player SCHED_FIFO priorities to compare, e.g. 0,50 (0: normal)")
     p.add_argument("--receiver-nice", type=int, default=-10,
                    help="niceness of the receiving process (default -10: exograsp session's recorder_nice)")
+    p.add_argument("--receiver-fifo", type=int, default=0,
+                   help="run the receiving process under SCHED_FIFO at this priority (chrt -f; default 0: no)")
     p.add_argument("--file", type=Path, default=None, help="play this recording instead of a generated one")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -226,7 +235,7 @@ def main() -> None:
             for fifo in map(int, args.fifo.split(",")):
                 for case in args.cases.split(","):
                     load = os.getloadavg()[0]
-                    res = measure(path, case, Path(tmp), fifo, args.receiver_nice)
+                    res = measure(path, case, Path(tmp), fifo, args.receiver_nice, args.receiver_fifo)
                     for what, err in res.items():
                         print(f"run {i} fifo {fifo:2d} {case:10s} {what:7s}: {summary(err)}; load {load:.2f}", flush=True)
 

@@ -69,37 +69,41 @@ class _ReadAhead:
             self._read_one()
 
 
-#: Niceness given to the process's other threads (Zenoh's) when the player runs under SCHED_FIFO.
-HELPER_NICE = -10
-
-
 def _real_time(priority: int):
-    """Run the calling thread under ``SCHED_FIFO`` ``priority`` (> 0) and the process's other
-    threads at niceness ``HELPER_NICE`` (Zenoh's: a put waits for a lock they hold, so they must
-    win the CPU against other processes quickly, as ``exograsp.node_cli`` does for the nodes);
-    returns the function that gives the thread its policy back (a warning on stderr, and
-    nothing changed, when refused)."""
-    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    """Run the calling thread under ``SCHED_FIFO`` ``priority`` (> 0) and the process's threads
+    that are not Python's (Zenoh's: they send what the player puts, and a put waits for a lock
+    they hold) at ``priority - 1``; other Python threads (an in-process recorder's writer) keep
+    theirs. Returns the function that gives every changed thread its policy back (a warning on
+    stderr, and nothing changed, when refused)."""
+    me, saved = threading.get_native_id(), []
+    python_threads = {t.native_id for t in threading.enumerate()}
+    native = [t for t in map(int, os.listdir("/proc/self/task")) if t not in python_threads]
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        for tid, prio in [(me, priority), *((t, max(1, priority - 1)) for t in native)]:
+            try:
+                saved.append((tid, os.sched_getscheduler(tid), os.sched_getparam(tid)))
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+            except ProcessLookupError:  # the thread ended meanwhile
+                continue
     except OSError as exc:
         print(f"warning: cannot run the player under SCHED_FIFO {priority}: {exc}", file=sys.stderr)
-        return lambda: None
-    me = threading.get_native_id()
-    for tid in map(int, os.listdir("/proc/self/task")):
+    return lambda: _restore(saved)
+
+
+def _restore(saved) -> None:
+    for tid, policy, param in reversed(saved):
         try:
-            if tid != me and os.getpriority(os.PRIO_PROCESS, tid) > HELPER_NICE:
-                os.setpriority(os.PRIO_PROCESS, tid, HELPER_NICE)
-        except OSError:  # the thread ended meanwhile, or raising its weight is refused
+            os.sched_setscheduler(tid, policy, param)
+        except OSError:
             continue
-    return lambda: os.sched_setscheduler(0, policy, param)
 
 
 def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics: Sequence[str] | None = None,
          stop=None, lossless: bool = True, fifo_priority: int = 0) -> int:
     """Publish ``path`` on ``bus`` (module docstring); returns the messages put. ``stop()``
     true ends it (checked before each put). ``fifo_priority`` > 0: the calling thread plays
-    under ``SCHED_FIFO`` at that priority (other processes then cannot delay a put)."""
+    under ``SCHED_FIFO`` at that priority, Zenoh's threads one below (``_real_time``: other
+    processes then cannot delay a put nor its sending)."""
     if not rate > 0:
         raise RecordingError(f"--rate must be > 0, got {rate}")
     if not (isinstance(fifo_priority, int) and 0 <= fifo_priority <= 99):

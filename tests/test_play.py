@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections import defaultdict
 
@@ -61,6 +62,11 @@ def test_play_rate_loop_and_topics_and_bad_input(tmp_path):
             play(src, bus, topics=["exograsp/nope"])
         with pytest.raises(RecordingError, match="rate"):
             play(src, bus, rate=0)
+        with pytest.raises(RecordingError, match="fifo-priority"):
+            play(src, bus, fifo_priority=100)
+        policy = os.sched_getscheduler(0)  # under SCHED_FIFO while playing (when allowed), given back after
+        assert play(src, bus, rate=50.0, topics=["exograsp/hand/commands"], fifo_priority=10) == 20
+        assert os.sched_getscheduler(0) == policy
     assert main(["recordings", "play", str(tmp_path / "missing.mcap")]) == 1
 
 
