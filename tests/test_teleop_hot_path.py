@@ -147,3 +147,43 @@ def test_fast_decoder_equals_rosbags_on_valid_and_mutated_payloads():
     assert n_ok > 400 and n_err > 400
     with pytest.raises(CodecError, match="must be bytes"):
         codec.decode_joint_state("not bytes")
+
+
+@pytest.mark.parametrize("frame_id", ["world", "", "abc", "wrist_frame"])
+def test_pose_encoder_bytes_equal_rosbags(frame_id):
+    from teleop.bus.layouts import PoseStampedEncoder
+
+    rng = np.random.default_rng(len(frame_id))
+    enc = PoseStampedEncoder(frame_id)
+    for stamp_s in (0.0, 1.5, 7.9999999999, float(rng.uniform(0, 1e6))):
+        p, q = rng.normal(size=3), rng.normal(size=4)
+        assert enc.encode(p, q, stamp_s) == codec.encode(codec.POSE_STAMPED,
+                                                         codec.pose_stamped(p, q, stamp_s=stamp_s, frame_id=frame_id))
+    with pytest.raises(CodecError, match="pos_m"):
+        enc.encode(np.zeros(2), np.zeros(4), 1.0)
+
+
+def test_command_decoder_equals_the_general_one_on_good_and_damaged_payloads():
+    """The inbox's fixed-layout decoder gives what ``decode_joint_state`` gives, errors included."""
+    from teleop.bus.layouts import JointStateDecoder
+
+    rng = np.random.default_rng(3)
+    dec = JointStateDecoder(svh.CHANNEL_FULL_NAMES)
+    payloads = [codec.JointStateEncoder(names, fields).encode(2.5, **{f: rng.normal(size=len(names)) for f in fields})
+                for names in (svh.CHANNEL_FULL_NAMES, tuple(reversed(svh.CHANNEL_FULL_NAMES)), ("a", "b"))
+                for fields in (("position",), ("position", "velocity", "effort"), ("effort",))]
+    payloads += [_rosbags((), 1.0, position=np.arange(3.0)), b"", b"\x00\x01\x00\x00", b"\x00\x00\x00\x00" + bytes(40)]
+    for good in list(payloads[:9]):  # truncated, padded, one byte flipped
+        payloads += [good[:-k] for k in (1, 4, 8, 9, 13)] + [good + b"\x00" * k for k in (1, 3, 4, 8)]
+        payloads += [good[:i] + bytes([good[i] ^ 0xFF]) + good[i + 1:] for i in rng.integers(0, len(good), 12)]
+    for data in payloads:
+        try:
+            want = codec.decode_joint_state(data)
+        except CodecError:
+            with pytest.raises(CodecError):
+                dec.decode(data)
+            continue
+        got = dec.decode(data)
+        assert (got.names, got.stamp_s) == (want.names, want.stamp_s)
+        for f in ("position", "velocity", "effort"):
+            np.testing.assert_array_equal(getattr(got, f), getattr(want, f))

@@ -33,7 +33,7 @@ from hardware.clock import Clock
 from hardware.driver import HandDriver
 from hardware.types import HandCommand
 
-from teleop.bus import codec, topics
+from teleop.bus import codec, layouts, topics
 from teleop.nodes.node import Bus, DeviceNode, JointCommandInbox, JointStatePublisher
 from teleop.nodes.safety_link import SafetyLink
 from teleop.safety import HandGuard, HandLimits
@@ -76,6 +76,7 @@ class HandNode(DeviceNode):
         self.inbox = JointCommandInbox(bus, topics.HAND_COMMANDS, svh.CHANNEL_FULL_NAMES, "position", clock,
                                        self.config.command_timeout_s, logging.getLogger("teleop.hand_node"))
         self._poses = self._pose_sources() if self.config.publish_poses else []
+        self._pose_encoder = layouts.PoseStampedEncoder("world")
         self.applied = 0
         self.clipped = 0
         self._applied_seq = 0
@@ -122,8 +123,7 @@ class HandNode(DeviceNode):
         joint_effort = _MASTER @ np.asarray(s.channel_torque_nm)
         self.joints.put(t, s.joint_position_rad, s.joint_velocity_rad_s, joint_effort)
         for pub, pose_of in self._poses:
-            pos_m, quat_wxyz = pose_of()
-            pub.put(codec.encode(codec.POSE_STAMPED, codec.pose_stamped(pos_m, quat_wxyz, stamp_s=t)))
+            pub.put(self._pose_encoder.encode(*pose_of(), t))
 
     def _pose_sources(self) -> list:
         """(publisher, driver method) for the poses this driver has: ``object_pose`` and

@@ -16,7 +16,7 @@ from hardware.clock import Clock
 from hardware.driver import Driver, DriverState, SimulatedDevice
 from hardware.errors import HardwareError
 
-from teleop.bus import codec, topics
+from teleop.bus import codec, layouts, topics
 from teleop.bus import LocalBus, ZenohBus
 from teleop.rate import whole_multiple
 from teleop.watchdog import Watchdog
@@ -184,6 +184,7 @@ class JointCommandInbox:
         self._latest_js: codec.JointStateArrays | None = None
         self._index = {n: i for i, n in enumerate(self.names)}
         self._sorted_names = sorted(self.names)
+        self._decoder = layouts.JointStateDecoder(self.names)  # the expected names' layout read at once
         self._box = bus.mailbox(key, MAILBOX_CAPACITY)
 
     @property
@@ -203,7 +204,7 @@ class JointCommandInbox:
 
     def _on_payload(self, key: str, payload: bytes) -> None:
         try:
-            js = codec.decode_joint_state(payload)
+            js = self._decoder.decode(payload)
             values = self._values(js, self.field)
         except codec.CodecError as exc:
             self.rejects.reject(key, str(exc))
