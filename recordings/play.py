@@ -8,6 +8,12 @@ live state where a newer sample supersedes an older one) lost 35-43 % of a playe
 load; blocking only delays the player, whose schedule catches up. ``--topic-qos`` keeps the
 topics' QoS (what the live nodes do). The live
 view, the recorder or any bus tool then sees the session as it happened.
+
+Timing (docs/recordings.md, ``benchmarks/play_timing.py``): ``t0`` is taken once the first
+message is read; the file is read ahead of the clock only in the idle time before the next
+put (a chunk read takes ~1.5 ms); each put sleeps, then spins its last ``SPIN_S``; lossless
+publishers are batched, not express (``ZenohBus.publisher``); ``--fifo-priority`` plays under
+``SCHED_FIFO``.
 """
 
 from __future__ import annotations
