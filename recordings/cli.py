@@ -181,9 +181,6 @@ def _record(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    # the receive time is stamped in Zenoh's callback thread, which waits for the GIL while the
-    # writer thread validates: hand it over every 0.2 ms, not CPython's 5 ms
-    sys.setswitchinterval(2e-4)
     with ZenohBus(bus_config_from_args(args, identity="recorder")) as bus:
         recorder = Recorder(bus, path, metadata, urdf=args.urdf, session_id=session_id,
                             config=config, force=args.force)
