@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections import defaultdict
 
@@ -61,12 +62,17 @@ def test_play_rate_loop_and_topics_and_bad_input(tmp_path):
             play(src, bus, topics=["exograsp/nope"])
         with pytest.raises(RecordingError, match="rate"):
             play(src, bus, rate=0)
+        with pytest.raises(RecordingError, match="fifo-priority"):
+            play(src, bus, fifo_priority=100)
+        policy = os.sched_getscheduler(0)  # under SCHED_FIFO while playing (when allowed), given back after
+        assert play(src, bus, rate=50.0, topics=["exograsp/hand/commands"], fifo_priority=10) == 20
+        assert os.sched_getscheduler(0) == policy
     assert main(["recordings", "play", str(tmp_path / "missing.mcap")]) == 1
 
 
 def test_played_topics_are_published_lossless_on_zenoh():
     """The loop topics' own QoS drops under congestion (best effort); what play declares is
-    reliable with congestion block, the topic's priority kept."""
+    reliable with congestion block, batched, the topic's priority kept."""
     import zenoh
 
     with ZenohBus(BusConfig(listen=(f"tcp/127.0.0.1:{free_port()}",))) as bus:
@@ -77,3 +83,6 @@ def test_played_topics_are_published_lossless_on_zenoh():
         assert played._pub.congestion_control == zenoh.CongestionControl.BLOCK
         assert played._pub.reliability == zenoh.Reliability.RELIABLE
         assert played._pub.priority == own._pub.priority
+        # batched: an express put takes a whole batch of its priority's 2-deep queue, so a burst of
+        # three on one priority would block the player until Zenoh's sending thread ran
+        assert own.qos["express"] and not played.qos["express"]
