@@ -135,6 +135,34 @@ def test_joint_state_decoding_with_kept_layouts_equals_the_general_decoder(rng):
         codec.decode_joint_state(bytes(broken))
 
 
+
+def test_kept_layouts_decode_damaged_payloads_as_the_general_decoder(rng):
+    """Truncated, padded and bit-flipped command payloads (of layouts just kept): each decoded
+    exactly as the general decoder decodes it, or refused wherever it refuses."""
+    names = ("Right_Hand_Thumb_Flexion", "Right_Hand_Thumb_Opposition", "Right_Hand_Index_Finger_Distal")
+    goods = [codec.JointStateEncoder(ns, fs).encode(2.5, **{f: rng.normal(size=len(ns)) for f in fs})
+             for ns in (names, tuple(reversed(names)), ("a", "b"))
+             for fs in (("position",), ("position", "velocity", "effort"), ("effort",))]
+    payloads = list(goods) + [b"", b"\x00\x01\x00\x00", b"\x00\x00\x00\x00" + bytes(40)]
+    for good in goods:
+        payloads += [good[:-k] for k in (1, 4, 8, 9, 13)] + [good + b"\x00" * k for k in (1, 3, 4, 8)]
+        payloads += [good[:i] + bytes([good[i] ^ 0xFF]) + good[i + 1:] for i in rng.integers(0, len(good), 12)]
+    n_refused = 0
+    for data in payloads:
+        codec.decode_joint_state(goods[len(data) % len(goods)])  # a layout kept, of some size
+        try:
+            want = codec.joint_state_arrays(codec.decode(codec.JOINT_STATE, data))
+        except CodecError:
+            n_refused += 1
+            with pytest.raises(CodecError):
+                codec.decode_joint_state(data)
+            continue
+        got = codec.decode_joint_state(data)
+        assert (got.names, got.stamp_s) == (want.names, want.stamp_s)
+        for f in ("position", "velocity", "effort"):
+            np.testing.assert_array_equal(getattr(got, f), getattr(want, f))
+    assert 20 < n_refused < len(payloads) - 9  # both kinds were met
+
 @pytest.mark.parametrize("limits", [ExoLimits(), ExoLimits(torque_max_nm=(0.1, 0.2, 0.3, 0.4, 0.5), velocity_max_rad_s=2.0,
                                                          position_min_rad=-0.1, position_max_rad=(1.0, 1.2, 0.9, 1.1, 1.0))])
 def test_exo_guard_is_identical_to_the_vectorised_form(rng, limits):

@@ -162,28 +162,3 @@ def test_pose_encoder_bytes_equal_rosbags(frame_id):
     with pytest.raises(CodecError, match="pos_m"):
         enc.encode(np.zeros(2), np.zeros(4), 1.0)
 
-
-def test_command_decoder_equals_the_general_one_on_good_and_damaged_payloads():
-    """The inbox's fixed-layout decoder gives what ``decode_joint_state`` gives, errors included."""
-    from teleop.bus.layouts import JointStateDecoder
-
-    rng = np.random.default_rng(3)
-    dec = JointStateDecoder(svh.CHANNEL_FULL_NAMES)
-    payloads = [codec.JointStateEncoder(names, fields).encode(2.5, **{f: rng.normal(size=len(names)) for f in fields})
-                for names in (svh.CHANNEL_FULL_NAMES, tuple(reversed(svh.CHANNEL_FULL_NAMES)), ("a", "b"))
-                for fields in (("position",), ("position", "velocity", "effort"), ("effort",))]
-    payloads += [_rosbags((), 1.0, position=np.arange(3.0)), b"", b"\x00\x01\x00\x00", b"\x00\x00\x00\x00" + bytes(40)]
-    for good in list(payloads[:9]):  # truncated, padded, one byte flipped
-        payloads += [good[:-k] for k in (1, 4, 8, 9, 13)] + [good + b"\x00" * k for k in (1, 3, 4, 8)]
-        payloads += [good[:i] + bytes([good[i] ^ 0xFF]) + good[i + 1:] for i in rng.integers(0, len(good), 12)]
-    for data in payloads:
-        try:
-            want = codec.decode_joint_state(data)
-        except CodecError:
-            with pytest.raises(CodecError):
-                dec.decode(data)
-            continue
-        got = dec.decode(data)
-        assert (got.names, got.stamp_s) == (want.names, want.stamp_s)
-        for f in ("position", "velocity", "effort"):
-            np.testing.assert_array_equal(getattr(got, f), getattr(want, f))

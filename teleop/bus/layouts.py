@@ -1,7 +1,7 @@
 """Fixed-layout CDR for the hot paths: an encoder or decoder built once per topic, whose
 bytes equal ``teleop.bus.codec``'s general ones (checked against rosbags where it encodes).
-``codec.JointStateEncoder`` is the first of these; here the hand node's pose encoder and the
-command inboxes' decoder."""
+``codec.JointStateEncoder`` is the first of these; here the hand node's pose encoder (the
+command inboxes decode through ``codec.decode_joint_state``, which keeps each topic's layout)."""
 
 from __future__ import annotations
 
@@ -41,42 +41,3 @@ class PoseStampedEncoder:
         _POSE.pack_into(self._buf, self._offset, p[0], p[1], p[2], q[1], q[2], q[3], q[0])
         return bytes(self._buf)
 
-
-class JointStateDecoder:
-    """``codec.decode_joint_state`` for a topic whose senders use ``names`` and frame id "":
-    when a payload's bytes up to the first sequence are exactly that layout's (``JointStateEncoder``),
-    the three sequences are read at once (the strings are not decoded again); any other
-    payload takes ``codec.decode_joint_state``, so the result and the errors are the same."""
-
-    def __init__(self, names) -> None:
-        self.names = tuple(names)
-        head = codec.JointStateEncoder(self.names, ())._buf  # the layout with three empty sequences
-        self._prefix = bytes(head[12:-12])
-
-    def decode(self, data) -> codec.JointStateArrays:
-        if isinstance(data, bytes) and data[:2] == b"\x00\x01" and data.startswith(self._prefix, 12):
-            fast = self._fields(data, 12 + len(self._prefix))
-            if fast is not None:
-                return fast
-        return codec.decode_joint_state(data)
-
-    def _fields(self, data: bytes, p: int) -> codec.JointStateArrays | None:
-        values, end = [], len(data)
-        for _ in codec._JS_FIELDS:
-            p += -(p - 4) % 4
-            if p + 4 > end:
-                return None
-            (count,) = codec._U32.unpack_from(data, p)
-            p += 4
-            if count:
-                p += -(p - 4) % 8
-                if p + 8 * count > end:
-                    return None
-                values.append(np.frombuffer(data, dtype="<f8", count=count, offset=p).astype(np.float64))
-                p += 8 * count
-            else:
-                values.append(np.zeros(0))
-        if not 0 <= end - p <= 3:
-            return None  # the general decoder words the error
-        sec, nanosec = codec._STAMP.unpack_from(data, 4)
-        return codec.JointStateArrays(self.names, *values, stamp_s=sec + nanosec * 1e-9)

@@ -16,7 +16,7 @@ from hardware.clock import Clock
 from hardware.driver import Driver, DriverState, SimulatedDevice
 from hardware import HardwareError, all_finite
 
-from teleop.bus import codec, layouts, topics
+from teleop.bus import codec, topics
 from teleop.bus import LocalBus, ZenohBus
 from teleop.rate import whole_multiple
 from teleop.watchdog import Watchdog
@@ -184,7 +184,6 @@ class JointCommandInbox:
         self._latest_js: codec.JointStateArrays | None = None
         self._index = {n: i for i, n in enumerate(self.names)}
         self._sorted_names = sorted(self.names)
-        self._decoder = layouts.JointStateDecoder(self.names)  # the expected names' layout read at once
         self._box = bus.mailbox(key, MAILBOX_CAPACITY)
 
     @property
@@ -204,7 +203,7 @@ class JointCommandInbox:
 
     def _on_payload(self, key: str, payload: bytes) -> None:
         try:
-            js = self._decoder.decode(payload)
+            js = codec.decode_joint_state(payload)
             values = self._values(js, self.field)
         except codec.CodecError as exc:
             self.rejects.reject(key, str(exc))
