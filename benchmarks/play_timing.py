@@ -73,13 +73,11 @@ SUBSCRIBER = """
 import signal, sys, time, numpy as np
 from teleop.bus import BusConfig, ZenohBus
 got, clock = [], time.perf_counter_ns
+signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})  # before Zenoh's threads: sigwait takes it
 with ZenohBus(BusConfig(listen=(sys.argv[1],))) as bus:
     bus.subscribe("exograsp/**", lambda k, p: got.append((k, clock())))
     print("listening", flush=True)
-    try:
-        signal.sigwait({signal.SIGINT})
-    except KeyboardInterrupt:
-        pass
+    signal.sigwait({signal.SIGINT})
 keys = sorted({k for k, _ in got})
 np.savez(sys.argv[2], keys=np.array(keys), key=np.array([keys.index(k) for k, _ in got]),
          t=np.array([t for _, t in got], dtype=np.int64))
