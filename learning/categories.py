@@ -98,13 +98,17 @@ def canonical_model(category: str, cloud_config: ModelCloudConfig | None = None)
 
 def generate_instances(category: str, n: int, random_state=0, stream: int = 0,
                        cloud_config: ModelCloudConfig | None = None,
-                       design: str = "random") -> tuple[list[SimObject], list[np.ndarray]]:
+                       design: str = "random", spread: float = 1.0) -> tuple[list[SimObject], list[np.ndarray]]:
     """``n`` generated instances and their model clouds, deterministic for (random_state,
-    stream, design). ``design``: "random" (independent draws from the activation Gaussian) or
+    stream, design, spread). ``design``: "random" (independent draws from the activation Gaussian) or
     "stratified" (a Latin hypercube over its quantiles: each activation's n strata covered
-    once, so a small training set spans the category instead of clustering at its mean)."""
+    once, so a small training set spans the category instead of clustering at its mean).
+    ``spread``: the draws' standard deviations times this (1: the category itself; > 1 a
+    training set reaching the category's extremes, draws past its constraints redrawn)."""
     if n < 1:
         raise PointCloudError(f"n must be >= 1, got {n}")
+    if not spread > 0:
+        raise PointCloudError(f"spread must be > 0, got {spread}")
     if design not in DESIGNS:
         raise PointCloudError(f"design must be one of {', '.join(DESIGNS)}, got {design!r}")
     generator = category_generator(category)
@@ -115,9 +119,9 @@ def generate_instances(category: str, n: int, random_state=0, stream: int = 0,
     kind = {0: "train", 2: "val"}.get(int(stream), "test")
     for i in range(n):
         if category == "mug":
-            obj = _sample_mug(generator, rng, f"{category}_{kind}_{i:02d}", strata[i], n)
+            obj = _sample_mug(generator, rng, f"{category}_{kind}_{i:02d}", strata[i], n, spread)
         else:
-            _, activations = generator.sample(base.vertices_m, rng, strata=strata[i], n_strata=n)
+            _, activations = generator.sample(base.vertices_m, rng, strata=strata[i], n_strata=n, spread=spread)
             obj = _instance(base, category, generator, activations, f"{category}_{kind}_{i:02d}")
         objects.append(obj)
         clouds.append(model_point_cloud(obj, cloud_config))
@@ -168,11 +172,12 @@ def _mug(activations: dict, name: str) -> SimObject:
     return SimObject(name, "mug", params, obj.vertices_m, obj.faces, obj.mass_kg, obj.friction, obj.collision)
 
 
-def _sample_mug(generator: ObjectGenerator, rng, name: str, strata: dict | None = None, n_strata: int = 0) -> SimObject:
+def _sample_mug(generator: ObjectGenerator, rng, name: str, strata: dict | None = None, n_strata: int = 0,
+                spread: float = 1.0) -> SimObject:
     """One mug meeting the generator's constraints (the parts' activations drawn together,
     within ``strata`` when given)."""
     for _ in range(generator.max_tries):
-        activations = generator.sample_activations(rng, strata, n_strata)
+        activations = generator.sample_activations(rng, strata, n_strata, spread)
         try:
             obj = _mug(activations, name)
         except SimError:

@@ -1,7 +1,10 @@
 """The pre-grasp wrist pose, defined once on the canonical model and carried by registration.
 
-An anchor point ``a_c`` (3,) is fixed on the canonical model (the top centre of its dense
-cloud). The shape space's deformation field moves it with the instance's latent ``x``
+An anchor point ``a_c`` (3,) is fixed on the canonical model: the top or the bottom centre of
+its dense cloud, whichever the demonstrated wrists keep the steadier offset from (least total
+variance of ``wrist_i - a(x_i)``: a palm on the object follows its top, fingertips that reach
+down around a small ball from a fixed height follow the table it stands on). The shape
+space's deformation field moves it with the instance's latent ``x``
 (the same field that moves every canonical point, ``learning.shape_space``)::
 
     a(x) = a_c + Σ_m exp(-|a_c - C_m|² / 2β²) W(x)_m                     (object frame)
@@ -29,10 +32,15 @@ from learning.cpd import gaussian_kernel
 from learning.errors import LearningError
 
 
-def canonical_anchor_m(space) -> np.ndarray:
-    """The anchor on a fitted ``ShapeSpace``'s canonical model: its top centre (3,) [m]."""
+ANCHORS = ("top", "bottom")
+
+
+def canonical_anchor_m(space, where: str = "top") -> np.ndarray:
+    """An anchor on a fitted ``ShapeSpace``'s canonical model: its top (or bottom) centre (3,) [m]."""
+    if where not in ANCHORS:
+        raise LearningError(f"anchor must be one of {', '.join(ANCHORS)}, got {where!r}")
     C = space.canonical_dense_
-    return np.array([*C[:, :2].mean(axis=0), C[:, 2].max()])
+    return np.array([*C[:, :2].mean(axis=0), C[:, 2].max() if where == "top" else C[:, 2].min()])
 
 
 def carried_anchor_m(space, x, anchor_m=None) -> np.ndarray:
@@ -85,8 +93,14 @@ class GraspFrame:
         latents, wrist = np.atleast_2d(latents), np.atleast_2d(np.asarray(wrist_pos_m, float))
         if len(latents) != len(wrist) or len(wrist) == 0:
             raise LearningError(f"one latent per demonstrated wrist position, got {len(latents)} and {len(wrist)}")
-        anchor = canonical_anchor_m(space)
-        offsets = wrist - np.stack([carried_anchor_m(space, x, anchor) for x in latents])
+        best = None
+        for where in ANCHORS:  # the anchor the wrists keep the steadier offset from (ties: the top)
+            anchor = canonical_anchor_m(space, where)
+            offsets = wrist - np.stack([carried_anchor_m(space, x, anchor) for x in latents])
+            spread = float(offsets.var(axis=0).sum())
+            if best is None or spread < best[0] - 1e-12:
+                best = (spread, anchor, offsets)
+        _, anchor, offsets = best
         return cls(tuple(anchor), tuple(offsets.mean(axis=0)), tuple(float(v) for v in quat_wxyz), standoff_m)
 
     def wrist_pose(self, space, x, R=None, t=None) -> tuple[np.ndarray, np.ndarray]:

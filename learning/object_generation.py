@@ -92,15 +92,17 @@ class Part:
             raise GenerationError(f"part {self.name!r}: cov must be a symmetric PSD ({k}, {k}) matrix")
         object.__setattr__(self, "cov", cov)
 
-    def sample(self, rng: np.random.Generator, strata: np.ndarray | None = None, n_strata: int = 0) -> np.ndarray:
-        """Activations (K,) ~ N(mean, cov); with ``strata`` (K,) integers in [0, n_strata): drawn
-        within those quantile strata of the standard normal, z_k = Φ⁻¹((strata_k + u_k) / n_strata),
-        u_k ~ U(0, 1), then mean + cov^½ z (a Latin-hypercube design when the strata of n
-        instances are permutations of 0..n-1)."""
+    def sample(self, rng: np.random.Generator, strata: np.ndarray | None = None, n_strata: int = 0,
+               spread: float = 1.0) -> np.ndarray:
+        """Activations (K,) ~ N(mean, spread² cov); with ``strata`` (K,) integers in [0, n_strata):
+        drawn within those quantile strata of the standard normal, z_k = Φ⁻¹((strata_k + u_k) /
+        n_strata), u_k ~ U(0, 1), then mean + spread cov^½ z (a Latin-hypercube design when the
+        strata of n instances are permutations of 0..n-1). ``spread`` > 1 reaches further into
+        the tails (a training design that covers the category's extremes)."""
         if strata is None:
-            return rng.multivariate_normal(np.asarray(self.mean, float), self.cov, method="eigh")
+            return rng.multivariate_normal(np.asarray(self.mean, float), spread**2 * self.cov, method="eigh")
         w, V = np.linalg.eigh(self.cov)
-        root = V * np.sqrt(np.clip(w, 0.0, None))
+        root = spread * V * np.sqrt(np.clip(w, 0.0, None))
         z = norm.ppf((np.asarray(strata, float) + rng.uniform(size=len(self.mean))) / n_strata)
         return np.asarray(self.mean, float) + root @ z
 
@@ -143,9 +145,9 @@ class ObjectGenerator:
     rejections_: dict = field(default_factory=dict)
 
     def sample_activations(self, rng: np.random.Generator, strata: dict | None = None,
-                           n_strata: int = 0) -> dict[str, np.ndarray]:
+                           n_strata: int = 0, spread: float = 1.0) -> dict[str, np.ndarray]:
         """{part name: activations (K,)} for every part (``strata``: {part name: (K,)}, see ``Part.sample``)."""
-        return {part.name: part.sample(rng, None if strata is None else strata[part.name], n_strata)
+        return {part.name: part.sample(rng, None if strata is None else strata[part.name], n_strata, spread)
                 for part in self.parts}
 
     def latin_hypercube(self, n: int, rng: np.random.Generator) -> list[dict]:
@@ -178,12 +180,13 @@ class ObjectGenerator:
         return out
 
     def sample(self, points: np.ndarray, random_state=None, labels=None, strata: dict | None = None,
-               n_strata: int = 0) -> tuple[np.ndarray, dict]:
+               n_strata: int = 0, spread: float = 1.0) -> tuple[np.ndarray, dict]:
         """One accepted instance: (points (N, 3), activations), within ``strata`` when given
-        (a rejected draw is redrawn in the same strata); GenerationError after ``max_tries``."""
+        (a rejected draw is redrawn in the same strata; ``spread`` see ``Part.sample``);
+        GenerationError after ``max_tries``."""
         rng = np.random.default_rng(random_state)
         for _ in range(self.max_tries):
-            activations = self.sample_activations(rng, strata, n_strata)
+            activations = self.sample_activations(rng, strata, n_strata, spread)
             try:
                 generated = self.apply(points, activations, labels)
             except GenerationError:

@@ -155,3 +155,20 @@ def test_a_stratified_training_set_spans_the_category_and_streams_stay_apart():
     assert not radii & {round(o.params["radius_m"], 9) for o in val}
     with pytest.raises(PointCloudError, match="design"):
         generate_instances("sphere", 3, 0, 0, design="grid")
+
+
+def test_a_wider_spread_stratifies_a_1_5x_wider_gaussian():
+    """spread 1.5: each of 12 spheres in its own twelfth of N(1, (1.5 · 0.2)²) (draws outside the
+    category's 4-12 cm diameters redrawn in the same stratum), reaching smaller balls than
+    spread 1; a spread ≤ 0 is refused."""
+    from scipy.stats import norm
+
+    wide, _ = generate_instances("sphere", 12, 0, 0, design="stratified", spread=1.5)
+    narrow, _ = generate_instances("sphere", 12, 0, 0, design="stratified")
+    r = np.sort([o.params["radius_m"] for o in wide])
+    q = np.floor(norm.cdf((r / 0.04 - 1.0) / 0.3) * 12).astype(int)
+    assert sorted(q) == list(range(12))
+    assert r[0] < min(o.params["radius_m"] for o in narrow) and 0.02 <= r[0] < 0.04 * (1 + 0.3 * norm.ppf(1 / 12))
+    assert r[-1] <= 0.06
+    with pytest.raises(PointCloudError, match="spread"):
+        generate_instances("sphere", 3, 0, 0, design="stratified", spread=0.0)

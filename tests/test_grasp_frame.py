@@ -55,3 +55,21 @@ def test_wrist_pose_is_carried_by_a_planted_pose(sphere_space, tmp_path):
     np.testing.assert_allclose(again.wrist_pose(space, x)[0], p0)
     with pytest.raises(LearningError, match="one latent per"):
         GraspFrame.from_demonstrations(space, space.latents_, wrist_local[:2], (1, 0, 0, 0))
+
+
+def test_the_anchor_is_the_one_the_demonstrated_wrists_keep_steady(sphere_space):
+    """Wrists demonstrated 3 cm above each sphere's top give the top anchor and follow the top;
+    wrists at one height above the table (fingertips reaching down) give the bottom anchor and
+    stay at that height whatever the size."""
+    objects, space = sphere_space
+    tops = np.array([o.vertices_m[:, 2].max() for o in objects])
+    on_top = np.column_stack([np.full(len(tops), -0.12), np.zeros(len(tops)), tops + 0.03])
+    fixed = np.column_stack([np.full(len(tops), -0.12), np.zeros(len(tops)), np.full(len(tops), 0.09)])
+    top_frame = GraspFrame.from_demonstrations(space, space.latents_, on_top, (0.5, -0.5, 0.5, -0.5))
+    table_frame = GraspFrame.from_demonstrations(space, space.latents_, fixed, (0.5, -0.5, 0.5, -0.5))
+    assert top_frame.anchor_m[2] > 0.03 and abs(table_frame.anchor_m[2]) < 0.01  # top vs bottom centre
+    heights_top = [top_frame.wrist_pose(space, x)[0][2] for x in space.latents_]
+    heights_fixed = [table_frame.wrist_pose(space, x)[0][2] for x in space.latents_]
+    np.testing.assert_allclose(heights_top, tops + 0.03 + 0.02, atol=0.006)  # standoff 0.02 above the grasp
+    np.testing.assert_allclose(heights_fixed, 0.09 + 0.02, atol=0.006)
+    assert np.ptp(heights_top) > 0.01  # the sizes differ: a constant would fail the first check

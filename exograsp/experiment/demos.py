@@ -4,9 +4,11 @@ For each training ``SimObject`` the virtual operator, worn in the simulated U-HE
 program for the category in a lockstep session (exo node + passivity, teleop node with
 force feedback, sim hand node; ``exograsp.lockstep.LockstepSession``) while the recorder
 writes every topic to an MCAP file; ``recordings.export.rows_of`` then takes one row per
-stable-grasp mark, exactly as ``exograsp export`` does. The wrist is placed by
-``sim_scenario.WristApproach`` with the category's grasp offset; its grasp pose (object at
-the table origin) is what the grasp frame is learned from.
+stable-grasp mark, exactly as ``exograsp export`` does. The operator grasps each object one
+of the category's ways (``GRASP_TYPES``: a small ball with the fingertips, since a palm-down
+power grasp would put the open thumb into the table); the wrist is placed by
+``sim_scenario.WristApproach`` with that type's grasp offset; its grasp pose (object at the
+table origin) is what the type's grasp frame is learned from.
 """
 
 from __future__ import annotations
@@ -24,23 +26,71 @@ from exograsp.spec_io import load_spec
 from recordings.export import ExportFilter, rows_of
 from recordings.reader import Recording
 from recordings.recorder import Recorder
+from sim_backend import cli as sim_cli
 from sim_backend.objects import make_sphere
 from sim_backend.postures.loader import load_program
+from sim_backend.scene import SceneConfig, palm_down_quat_wxyz
 from sim_backend.svh_model import urdf_path
+from sim_backend.table_clearance import open_hand_table_distance_m
 from sim_backend.virtual_operator import VirtualOperator
 
-#: The operator's program per category (``sim_backend/postures/programs``).
-PROGRAM_FOR_CATEGORY = {"sphere": "power_sphere_firm", "glass": "glass_wrap", "mug": "mug_wrap"}
-#: The wrist's grasp offset per category in the hand frame [m] (see ``sim_scenario``).
-OFFSET_FOR_CATEGORY = {"sphere": sim_scenario.GRASP_OFFSET_FOR_OBJECT["sphere"], "glass": (0.0, 0.0, 0.0),
-                       "mug": (0.0, 0.0, 0.0)}
+@dataclass(frozen=True)
+class DemoGraspType:
+    """One way the operator grasps a category's objects: ``name``, the operator's ``program``
+    (``sim_backend/postures/programs``), the wrist's grasp offset in the hand frame [m] (see
+    ``sim_scenario``) and ``press`` (its execution: ``learning.grasp_types.GraspType``)."""
+
+    name: str
+    program: str
+    offset_hand_m: tuple[float, float, float]
+    press: bool = True
+    palm_above_table_m: float | None = None
+
+    def offset_for(self, obj) -> tuple[float, float, float]:
+        """The hand-frame grasp offset for ``obj``: ``offset_hand_m``, its palm-normal (y)
+        component replaced where ``palm_above_table_m`` holds the palm face at that height above
+        the table (``sim_backend.cli.grasp_wrist_pos_m``: palm face = table + top + y - PRESS_M)."""
+        if self.palm_above_table_m is None:
+            return self.offset_hand_m
+        top_m = float(obj.vertices_m[:, 2].max())
+        x, _, z = self.offset_hand_m
+        return (x, self.palm_above_table_m - top_m + sim_cli.PRESS_M, z)
+
+
+#: The operator's grasp types per category, in order of preference. A small ball's top is too
+#: low for the palm-down power grasp (the open thumb would reach the table at its pre-grasp
+#: pose): the operator takes it with the fingertips (a quadpod), the palm face 7.2 cm above the
+#: table (on balls of 20-28 mm radius the lift held best there: 7.1-7.3 cm).
+GRASP_TYPES = {
+    "sphere": (DemoGraspType("power", "power_sphere_firm", sim_scenario.GRASP_OFFSET_FOR_OBJECT["sphere"]),
+               DemoGraspType("precision", "quadpod_firm", (-0.01, 0.0, 0.02), press=False, palm_above_table_m=0.072)),
+    "glass": (DemoGraspType("wrap", "glass_wrap", (0.0, 0.0, 0.0)),),
+    "mug": (DemoGraspType("wrap", "mug_wrap", (0.0, 0.0, 0.0)),),
+}
+#: The pre-grasp pose's height above the grasp pose [m] (``learning.grasp_frame``'s standoff).
+STANDOFF_M = 0.02
+#: The open hand's least distance to the table at a type's pre-grasp pose for the operator to take it [m].
+TABLE_CLEARANCE_M = 0.005
+
+
+def choose_grasp_type(obj, category: str) -> DemoGraspType:
+    """The operator's choice for ``obj``: the category's first type whose pre-grasp pose
+    (grasp pose + ``STANDOFF_M``, object at the table origin) keeps the open hand
+    ``TABLE_CLEARANCE_M`` above the table; the last type when none does."""
+    table_z = SceneConfig().table_top_z_m
+    kinds = GRASP_TYPES[category]
+    for kind in kinds[:-1]:
+        pre = sim_cli.grasp_wrist_pos_m(obj, table_z, kind.offset_for(obj)) + [0.0, 0.0, STANDOFF_M]
+        if open_hand_table_distance_m(pre, palm_down_quat_wxyz(), table_z) >= TABLE_CLEARANCE_M:
+            return kind
+    return kinds[-1]
 
 
 @dataclass(frozen=True)
 class Demonstration:
     """One exported stable grasp: ``channel_q_rad`` (9,) the hand's posture at the mark,
     ``channel_current_a`` (9,), the object's name, the wrist's grasp position (3,) [m] (object
-    at the table origin, palm down), its recording and label."""
+    at the table origin, palm down), its recording and label, and the operator's grasp type."""
 
     object_name: str
     channel_q_rad: np.ndarray
@@ -48,21 +98,25 @@ class Demonstration:
     wrist_pos_m: np.ndarray
     recording: Path
     label: str
+    grasp_type: str = ""
 
 
 def demonstrate(obj, category: str, out_dir: Path, calibration_dir: Path, seed: int = 0,
                 repetitions: int = 1, approach_s: float = 0.5) -> list[Demonstration]:
-    """Teleoperate grasps of ``obj`` (a ``SimObject``) in lockstep, record them to
-    ``out_dir/<obj.name>.mcap`` and return the exported stable grasps (possibly none)."""
+    """Teleoperate grasps of ``obj`` (a ``SimObject``) in lockstep, the grasp type the operator
+    chooses for it (:func:`choose_grasp_type`), record them to ``out_dir/<obj.name>.mcap`` and
+    return the exported stable grasps (possibly none)."""
 
-    program = load_program(PROGRAM_FOR_CATEGORY[category])
+    kind = choose_grasp_type(obj, category)
+    program = load_program(kind.program)
     program = replace(program, seed=program.seed + int(seed),
                       steps=tuple(replace(s, repetitions=repetitions) for s in program.steps[:1]))
     step = program.steps[0]
     per_try = step.approach_s + step.timeout_s + step.hold_s + step.release_s + step.rest_s
     duration_s = approach_s + 0.3 + repetitions * (1 + step.max_redos) * per_try
-    return _session(program, obj, category, out_dir / f"{obj.name}.mcap", calibration_dir, seed, duration_s,
-                    OFFSET_FOR_CATEGORY[category], approach_s)
+    demos = _session(program, obj, category, out_dir / f"{obj.name}.mcap", calibration_dir, seed, duration_s,
+                     kind.offset_for(obj), approach_s)
+    return [replace(d, grasp_type=kind.name) for d in demos]
 
 
 def demonstrate_taxonomy(out_dir: Path, calibration_dir: Path, seed: int = 0) -> list[Demonstration]:

@@ -11,11 +11,16 @@ the grasp from that view alone (``GraspModel.infer``); the MuJoCo lift test
   IK is given or it changed nothing);
 - ``mean``: the category's mean training grasp; ``nearest``: the grasp of the training
   object nearest in latent space. Both use the learned pre-grasp pose.
+
+With several grasp types (``learning.grasp_types``) every variant uses the type the model
+chose for the view (its pre-grasp pose and execution; ``mean`` and ``nearest`` among that
+type's training grasps); a type that does not press closes at the pre-grasp pose (the
+lift test's move-in at most the grasp frame's standoff).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import matplotlib
@@ -43,6 +48,7 @@ class Trial:
     ik: dict
     outcomes: dict = field(default_factory=dict)
     image: str = ""
+    grasp_type: str = ""
 
 
 def draw_poses(rng, n: int, xy_range_m: float = 0.05) -> list[dict]:
@@ -74,10 +80,13 @@ def evaluate_object(model, obj, camera, pose: dict, ik=None, variants=VARIANTS, 
     if "learned_no_ik" in variants:
         targets["learned_no_ik"] = model.channel_targets(plan.s)
     if "mean" in variants:
-        targets["mean"] = model.channel_targets(model.mean_synergies())
+        targets["mean"] = model.channel_targets(model.mean_synergies(plan.grasp_type))
     if "nearest" in variants:
-        targets["nearest"] = model.channel_targets(model.nearest_synergies(plan.x))
-    trial = Trial(obj.name, _params(obj), pose, plan.x.tolist(), plan.timings_s, plan.ik_info)
+        targets["nearest"] = model.channel_targets(model.nearest_synergies(plan.x, plan.grasp_type))
+    if not plan.press:
+        lift = replace(lift, max_move_in_m=model.grasp_type(plan.grasp_type).frame.standoff_m)
+    trial = Trial(obj.name, _params(obj), pose, plan.x.tolist(), plan.timings_s, plan.ik_info,
+                  grasp_type=plan.grasp_type)
     done: list[tuple[np.ndarray, dict]] = []
     for variant in variants:
         q = targets[variant]

@@ -148,6 +148,12 @@ def write_report(out: Path, results: dict, data: dict, models: dict, synergies) 
         lines.append(f"- {c}: success {k_l}/{len(both)} vs {e['mean']['success']}/{len(both)} on the same objects; on the "
                      f"{cmp['both']} objects both held, the learned grasp resisted more load on {cmp['higher']} and "
                      f"less on {cmp['lower']} (median difference {cmp['median_diff_n']:+.1f} N).")
+    typed = {c: e["grasp_types"] for c, e in cats.items() if len(e.get("grasp_types", {})) > 1}
+    if typed:
+        lines += ["", "Grasp types (the operator's ways of grasping a category; the model picks one per view):", ""]
+        lines += [f"- {c}: " + "; ".join(f"{n}: {g['n_demonstrations']} demonstrations, chosen for {g['chosen']} test "
+                                        f"objects, {g['success']} lifted" for n, g in types.items())
+                  for c, types in typed.items()]
     lines += ["", "Failures of the learned grasp: "
               + "; ".join(f"{c}: {e['learned']['failures'] or 'none'}" for c, e in cats.items()), ""]
     lines += ["## Synergy space", "",
@@ -174,15 +180,16 @@ def write_report(out: Path, results: dict, data: dict, models: dict, synergies) 
                   "shared 2-core machine.", "", "![inference times](inference_times.png)", ""]
     lines += ["## Per object", ""]
     for c, e in cats.items():
-        lines += [f"### {c}", "", "| object | pose (x, y, yaw) | learned | mean | nearest | margin N (learned) |",
-                  "|---|---|---|---|---|---|"]
+        lines += [f"### {c}", "", "| object | pose (x, y, yaw) | grasp type | learned | mean | nearest | margin N (learned) |",
+                  "|---|---|---|---|---|---|---|"]
         for t in e["trials"]:
             o = t["outcomes"]
             pose = f"{t['pose']['xy_m'][0]:+.3f}, {t['pose']['xy_m'][1]:+.3f}, {t['pose']['yaw_rad']:+.2f}"
             cell = {v: ("ok" if o[v]["success"] else o[v]["failure"]) if v in o else "—"
                     for v in ("learned", "mean", "nearest")}
             m = o["learned"]["margin_n"]
-            lines.append(f"| {t['name']} | {pose} | {cell['learned']} | {cell['mean']} | {cell['nearest']} | "
+            lines.append(f"| {t['name']} | {pose} | {t.get('grasp_type') or '—'} | {cell['learned']} | {cell['mean']} | "
+                         f"{cell['nearest']} | "
                          f"{'' if not np.isfinite(m) else f'{m:.1f}'} |")
         pictures = [t for t in e["trials"] if t["image"]]
         if pictures:

@@ -33,7 +33,7 @@ from sim_backend.lift_test import LiftConfig
 from sim_backend.objects import MESH_SUFFIXES, load_mesh_object
 
 CATEGORIES = ("sphere", "glass", "mug")
-N_TRAIN = {"sphere": 9, "glass": 16, "mug": 12}
+N_TRAIN = {"sphere": 12, "glass": 16, "mug": 12}
 N_TRAIN_QUICK = 3
 #: Object streams of ``generate_instances`` (0 is training) and pose streams of the evaluation.
 TEST_STREAM, VALIDATION_STREAM = 1, 2
@@ -253,6 +253,11 @@ def summarise(cfg, data, models, synergies, trials, ik_name, synergy_source, wal
             entry[v] = {"success": sum(o["success"] for o in outs), "n": len(outs), "failures": fails,
                         "margin_n_median": float(np.median(margins)) if margins else None}
         entry["success"] = entry["learned"]["success"]
+        entry["grasp_types"] = {t.name: {"n_demonstrations": models[c].metadata["types"][t.name]["n_demonstrations"],
+                                         "chosen": sum(tr.grasp_type == t.name for tr in ts),
+                                         "success": sum(tr.grasp_type == t.name and tr.outcomes["learned"]["success"]
+                                                        for tr in ts)}
+                                for t in models[c].types}
         entry["loo_rmse"] = models[c].metadata["loo_rmse"]
         entry["explained_variance_ratio"] = data[c].space.pca_.explained_variance_ratio_.tolist()
         entry["trials"] = [asdict(t) for t in ts]

@@ -8,7 +8,8 @@
    register the view in the shape space: its shape descriptor ``x_i``;
 4. synergies ``s_i = Lᵀ (q_i − q̄)`` of the demonstrated postures (``SynergySpace``, fitted on
    the demonstrations given to :func:`fit_synergy_space`);
-5. the GPs on (x_i, s_i) and the grasp frame from the demonstrated wrist poses.
+5. per grasp type (``demos.GRASP_TYPES``) the GPs on (x_i, s_i) and the grasp frame from the
+   demonstrated wrist poses; with several types, the selector learned from (x_i, type_i).
 """
 
 from __future__ import annotations
@@ -18,12 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from exograsp.experiment.demos import Demonstration, demonstrate
+from exograsp.experiment.demos import GRASP_TYPES, Demonstration, demonstrate
 from exograsp.experiment.errors import ExperimentError
 from learning.categories import canonical_model, generate_instances
 from learning.grasp_frame import GraspFrame
 from learning.grasp_inference import GraspModel
 from learning.grasp_learner import GraspLearner
+from learning.grasp_types import GraspType, TypeSelector
 from learning.perception import observed_cloud
 from learning.shape_inference import InferenceConfig, infer_shape
 from learning.shape_space import ShapeSpace, ShapeSpaceConfig
@@ -32,6 +34,10 @@ from sim_backend.scene import palm_down_quat_wxyz
 
 #: Latent dimensions of each category's shape space.
 LATENT_DIM = {"sphere": 1, "glass": 2, "mug": 2}
+#: The training design's spread per category (``generate_instances``; 1 where not named): the
+#: spheres' grasp type changes at the category's small end (``demos.GRASP_TYPES``), so their
+#: training set reaches 1.5x further into the tails, small balls included.
+TRAINING_SPREAD = {"sphere": 1.5}
 #: The table top of the MuJoCo scene [m]; the camera's world has its table at z = 0.
 SCENE_TABLE_Z_M = 0.4
 #: Categories whose yaw a part decides (a mug's handle): registration sweeps the yaw and
@@ -72,7 +78,8 @@ def build_shape_space(category: str, n_train: int, seed: int, quick: bool, progr
     """(training objects, fitted ShapeSpace) of a category; ``design``: how the training
     objects are drawn (``learning.categories.generate_instances``)."""
 
-    objects, clouds = generate_instances(category, n_train, seed, 0, design=design)
+    objects, clouds = generate_instances(category, n_train, seed, 0, design=design,
+                                         spread=TRAINING_SPREAD.get(category, 1.0))
     _, canonical = canonical_model(category)
     cfg = ShapeSpaceConfig(latent_dim=LATENT_DIM[category], random_state=seed,
                            max_iterations=60 if quick else 200, training_points=800 if quick else 1500)
@@ -112,14 +119,31 @@ def fit_synergy_space(postures, n_components: int = 3) -> SynergySpace:
 
 
 def grasp_model(data: CategoryData, synergies: SynergySpace, seed: int, synergy_source: str) -> GraspModel:
-    """Steps 4-5: the GPs and the grasp frame."""
-    Q = np.stack([d.channel_q_rad for d in data.demos])
-    S = synergies.transform(Q)
-    learner = GraspLearner(random_state=seed).fit(data.latents, S)
-    wrist_local = np.stack([d.wrist_pos_m - [0.0, 0.0, SCENE_TABLE_Z_M] for d in data.demos])
-
-    frame = GraspFrame.from_demonstrations(data.space, data.latents, wrist_local, palm_down_quat_wxyz())
+    """Steps 4-5: per grasp type with at least 2 demonstrations its GPs and grasp frame (a type
+    with fewer is left out, named in the metadata), and with several types the selector."""
+    names = np.array([d.grasp_type or "grasp" for d in data.demos])
+    press = {k.name: k.press for k in GRASP_TYPES.get(data.category, ())}
+    order = [k.name for k in GRASP_TYPES.get(data.category, ())] + sorted(set(names.tolist()))
+    types, meta_types, left_out = [], {}, {}
+    for name in dict.fromkeys(order):
+        rows = np.flatnonzero(names == name)
+        if len(rows) < 2:
+            if len(rows):
+                left_out[name] = int(len(rows))
+            continue
+        demos = [data.demos[i] for i in rows]
+        S = synergies.transform(np.stack([d.channel_q_rad for d in demos]))
+        learner = GraspLearner(random_state=seed).fit(data.latents[rows], S)
+        wrist_local = np.stack([d.wrist_pos_m - [0.0, 0.0, SCENE_TABLE_Z_M] for d in demos])
+        frame = GraspFrame.from_demonstrations(data.space, data.latents[rows], wrist_local, palm_down_quat_wxyz())
+        types.append(GraspType(name, learner, frame, press.get(name, True)))
+        meta_types[name] = {"n_demonstrations": int(len(rows)), "loo_rmse": learner.loo_rmse().tolist(),
+                            "kernels": learner.kernels()}
+    if not types:
+        raise ExperimentError(f"{data.category}: no grasp type has the 2 demonstrations a grasp learner needs")
+    kept = np.isin(names, [t.name for t in types])
+    selector = TypeSelector().fit(data.latents[kept], names[kept]) if len(types) > 1 else None
     meta = {"n_demonstrations": len(data.demos), "n_training_objects": len(data.objects),
-            "synergy_source": synergy_source, "loo_rmse": learner.loo_rmse().tolist(),
-            "kernels": learner.kernels()}
-    return GraspModel(data.category, data.space, synergies, learner, frame, data.inference, meta)
+            "synergy_source": synergy_source, "types": meta_types, "types_left_out": left_out,
+            "loo_rmse": meta_types[types[0].name]["loo_rmse"], "kernels": meta_types[types[0].name]["kernels"]}
+    return GraspModel(data.category, data.space, synergies, tuple(types), data.inference, meta, selector)
