@@ -31,12 +31,13 @@ def register(subparsers) -> None:
     p.add_argument("--ik", choices=("auto", "none", "synergy_ik"), default="auto",
                    help="self-collision correction of the inferred synergies (default: auto = learning.synergy_ik "
                         "when installed)")
-    p.add_argument("--synergies", default="auto", metavar="auto|taxonomy|demos|FILE.npz",
-                   help="fit the synergy space on the operator's taxonomy session (the paper's 31 postures), on "
-                        "this run's grasp demonstrations, or load a saved one (default: auto = demos, which lifted "
-                        "more validation objects)")
+    p.add_argument("--synergies", default="auto", metavar="auto|category|demos|taxonomy|FILE.npz",
+                   help="fit the synergy space on each category's own grasp demonstrations (category), on this "
+                        "run's demonstrations of all categories (demos), on the operator's taxonomy session (the "
+                        "paper's 31 postures), or load a saved one (default: auto = category, which lifted the "
+                        "most validation objects)")
     p.add_argument("--n-train", type=int, default=0,
-                   help="training objects per category (default: the paper's 9 spheres, 16 glasses; 12 mugs)")
+                   help="training objects per category (default: 12 spheres, the paper's 16 glasses; 12 mugs)")
     p.add_argument("--ablation-n", type=int, default=0,
                    help="run the mean/nearest/no-IK ablations on the first N test objects only (default: all; 1 with "
                         "--quick)")

@@ -156,11 +156,13 @@ def write_report(out: Path, results: dict, data: dict, models: dict, synergies) 
                   for c, types in typed.items()]
     lines += ["", "Failures of the learned grasp: "
               + "; ".join(f"{c}: {e['learned']['failures'] or 'none'}" for c, e in cats.items()), ""]
+    own = "synergies_per_category" in results
     lines += ["## Synergy space", "",
-              f"Fitted on {syn['source']}; {syn['n_components']} components kept. Explained variance: 2 components "
-              f"{cum[1]:.0%} (paper 78 %), 3 components {cum[2]:.0%} (paper 88 %).", "",
+              ("Each category's grasps in a synergy space of their own (the plot: the first category's). " if own else "")
+              + f"Fitted on {syn['source']}; {syn['n_components']} components kept. Explained variance: 2 components "
+              f"{cum[1]:.0%} (paper 78 %), 3 components {cum[min(2, len(cum) - 1)]:.0%} (paper 88 %).", "",
               "![synergy variance](synergy_variance.png)", ""]
-    for c, s in results.get("synergies_per_category", {}).items():  # merged runs, each with its own space
+    for c, s in results.get("synergies_per_category", {}).items():  # each category's own (or merged runs')
         cum_c = np.cumsum(s["explained_variance_ratio"])
         lines += [f"- {c}: fitted on {s['source']}; {s['n_components']} components; 2 components {cum_c[1]:.0%}, "
                   f"3 components {cum_c[min(2, len(cum_c) - 1)]:.0%}."]

@@ -46,8 +46,10 @@ class ExperimentConfig:
     user's meshes, one category); quick; out folder; ik ("auto": the synergy IK when
     installed, "none"); synergies: what the synergy space is fitted on ("taxonomy": the
     operator's taxonomy session, the paper's 26 Feix grasps + 5 open configurations;
-    "demos": this run's grasp demonstrations; "auto": demos (on the validation stream the
-    taxonomy space lifted 14/30 glasses, the demonstrations' 30/30); or the
+    "demos": this run's grasp demonstrations of all its categories; "category": each
+    category's own demonstrations; "auto": category (on the validation stream the taxonomy
+    space lifted 14/30 glasses, the demonstrations' 30/30; with the spheres' fingertip grasps
+    one space of all categories lifted 19/30 spheres, their own 29/30); or the
     path of a saved ``SynergySpace`` .npz); n_train: training objects per category (0: the
     paper's sizes); ablation_n: run the ablation variants on the first this many test
     objects only (0: all; 1 when quick), the learned grasp on every one."""
@@ -150,7 +152,7 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
     try:
         data = {c: train.collect(c, n_train[c], cfg.seed, out, cfg.quick, camera, bar, cfg.training_design) for c in cfg.categories}
         synergies, source = _synergy_space(cfg, data, out)
-        models = {c: train.grasp_model(data[c], synergies, cfg.seed, source) for c in cfg.categories}
+        models = {c: train.grasp_model(data[c], synergies[c], cfg.seed, source[c]) for c in cfg.categories}
         for c, m in models.items():
             m.save(out / "models" / c)
         lift = LiftConfig(margin=True, hold_s=2.0 if cfg.quick else 10.0)
@@ -161,7 +163,7 @@ def run_experiment(cfg: ExperimentConfig, progress: bool = False) -> dict:
     results["hold_s"] = lift.hold_s
     (out / "results.json").write_text(json.dumps(results, indent=1, default=_json))
 
-    write_report(out, results, data, models, synergies)
+    write_report(out, results, data, models, synergies[cfg.categories[0]])
     return results
 
 
@@ -216,24 +218,29 @@ def _evaluate_job(model_dir: str, obj, pose: dict, ik_name: str, variants, lift,
                                     variants=variants, image_dir=Path(image_dir), view_seed=view_seed)
 
 
-def _synergy_space(cfg: ExperimentConfig, data: dict, out: Path):
-    """(SynergySpace, a sentence saying what it was fitted on)."""
+def _synergy_space(cfg: ExperimentConfig, data: dict, out: Path) -> tuple[dict, dict]:
+    """({category: SynergySpace}, {category: a sentence saying what it was fitted on})."""
 
-    which = cfg.synergies if cfg.synergies != "auto" else "demos"
+    which = cfg.synergies if cfg.synergies != "auto" else "category"
+    if which == "category":  # each category's own demonstrations
+        spaces = {c: train.fit_synergy_space(np.stack([d.channel_q_rad for d in cd.demos])) for c, cd in data.items()}
+        return spaces, {c: f"the {len(cd.demos)} grasp demonstrations of {c} in this run" for c, cd in data.items()}
     if which.endswith(".npz"):
-
         space = SynergySpace.load(which)
-        return space, f"the synergy space in {which} ({space.n_samples_} postures)"
-    if which == "taxonomy":
+        source = f"the synergy space in {which} ({space.n_samples_} postures)"
+    elif which == "taxonomy":
         demos = demonstrate_taxonomy(out / "recordings", out / "calibration", cfg.seed)
         postures = np.stack([d.channel_q_rad for d in demos])
-        return train.fit_synergy_space(postures), (f"the {len(postures)} postures of the operator's taxonomy session "
-                                                   "(26 Feix grasps + 5 open configurations, teleoperated in lockstep)")
-    if which != "demos":
-        raise ExperimentError(f"synergies must be taxonomy, demos, auto or a .npz file, got {cfg.synergies!r}")
-    postures = np.stack([d.channel_q_rad for cd in data.values() for d in cd.demos])
-    return train.fit_synergy_space(postures), (f"the {len(postures)} grasp demonstrations of this run "
-                                               f"({', '.join(cfg.categories)})")
+        space, source = train.fit_synergy_space(postures), (
+            f"the {len(postures)} postures of the operator's taxonomy session "
+            "(26 Feix grasps + 5 open configurations, teleoperated in lockstep)")
+    elif which == "demos":
+        postures = np.stack([d.channel_q_rad for cd in data.values() for d in cd.demos])
+        space, source = train.fit_synergy_space(postures), (f"the {len(postures)} grasp demonstrations of this run "
+                                                            f"({', '.join(cfg.categories)})")
+    else:
+        raise ExperimentError(f"synergies must be category, demos, taxonomy, auto or a .npz file, got {cfg.synergies!r}")
+    return {c: space for c in data}, {c: source for c in data}
 
 
 def summarise(cfg, data, models, synergies, trials, ik_name, synergy_source, wall_s) -> dict:
@@ -267,10 +274,17 @@ def summarise(cfg, data, models, synergies, trials, ik_name, synergy_source, wal
                 times.setdefault(k, []).append(v)
     inference = {k: {"median": float(np.median(v)), "mean": float(np.mean(v)), "max": float(np.max(v))}
                  for k, v in times.items()}
+    first = next(iter(synergies))
     return {"config": asdict(cfg), "categories": cats, "inference_s": inference, "ik": ik_name,
-            "synergies": {"source": synergy_source, "n_components": int(synergies.n_components),
-                          "explained_variance_ratio": synergies.all_explained_variance_ratio_.tolist()},
+            "synergies": _synergy_entry(synergies[first], synergy_source[first]),
+            **({"synergies_per_category": {c: _synergy_entry(synergies[c], synergy_source[c]) for c in cats}}
+               if len({id(s) for s in synergies.values()}) > 1 else {}),
             "wall_s": wall_s}
+
+
+def _synergy_entry(space: SynergySpace, source: str) -> dict:
+    return {"source": source, "n_components": int(space.n_components),
+            "explained_variance_ratio": space.all_explained_variance_ratio_.tolist()}
 
 
 def _json(value):
