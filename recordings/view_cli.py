@@ -4,8 +4,11 @@ The Zenoh callbacks only queue ``(key, receive time, payload)``; the main thread
 each topic to the display rate (``View.wants``, default 30 Hz) before decoding, feeds the
 ``recordings.view.View`` and flushes it every ``flush_s``. Nothing is sent back, so the
 control loop never waits for the view; a message that does not decode is counted and
-skipped. SIGINT/SIGTERM (or ``--duration``) ends it: the last rows are flushed, the stream
-closed and one JSON line ``{"event": "stopped", ...}`` printed.
+skipped. SIGINT/SIGTERM (or ``--duration``) ends it: the signal only sets a flag that the
+loop reads between messages (a KeyboardInterrupt raised inside Rerun's or Zenoh's native
+calls could be lost, and the node then ran until the session killed it, its .rrd without a
+footer); the last rows are flushed, the stream closed and one JSON line
+``{"event": "stopped", ...}`` printed.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import json
 import logging
 import queue
 import signal
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -100,7 +104,13 @@ def run(args: argparse.Namespace) -> int:
     from sim_backend.svh_model import urdf_path
     from teleop.bus.transport import ZenohBus
 
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    stopping = threading.Event()
+
+    def _on_signal(signum, frame) -> None:
+        stopping.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
     stream = rr.RecordingStream("exograsp_live")
     if args.save is not None:
         stream.save(args.save)
@@ -115,7 +125,8 @@ def run(args: argparse.Namespace) -> int:
                 object_params=_object_params(args.metadata), rate_hz=args.rate_hz,
                 operator=OperatorHand(stream, rate_hz=args.rate_hz))
     with ZenohBus(bus_config_from_args(args)) as bus:
-        counters = live_view(bus, view, duration_s=args.duration)
+        counters = live_view(bus, view, duration_s=args.duration, stop=stopping.is_set)
+        print(json.dumps({"node": "view", "event": "stopping"}), flush=True)
     stream.flush()
     stream.disconnect()
     print(json.dumps({"node": "view", "event": "stopped", "entities": len(view.entities), **counters}), flush=True)

@@ -44,3 +44,32 @@ def test_session_view_save_streams_every_entity(tmp_path, calibration_dir):  # n
         recorded = rec.message_counts["exograsp/hand/channel_states"]
     assert 0 < rows["/plots/contact_currents/Pinky"] <= recorded * 30 / 200 * 1.1 + 5, recorded
     assert any(e.startswith("/container/") for e in rows)  # the blueprint was sent
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_the_view_stops_on_a_signal_and_closes_its_rrd(tmp_path, sig):
+    """SIGINT or SIGTERM ends ``exograsp view --save`` within seconds, the stream closed (the
+    .rrd verifies: it has its footer) and the "stopped" line printed; a stuck node would be
+    killed by the session after 10 s and leave an .rrd without a footer."""
+    import json
+    import signal
+    import time
+
+    rrd = tmp_path / "alone.rrd"
+    proc = subprocess.Popen([sys.executable, "-m", "exograsp", "view", "--save", str(rrd), "--listen",
+                             "tcp/127.0.0.1:0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert json.loads(proc.stdout.readline())["event"] == "ready"
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        proc.send_signal(getattr(signal, sig))
+        out, err = proc.communicate(timeout=10)
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    events = [json.loads(line)["event"] for line in out.splitlines() if line.startswith("{")]
+    assert events[-2:] == ["stopping", "stopped"], out
+    verify = rerun_cli("rrd", "verify", str(rrd))
+    assert verify.returncode == 0, verify.stdout + verify.stderr
