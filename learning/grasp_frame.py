@@ -33,6 +33,8 @@ from learning.errors import LearningError
 
 
 ANCHORS = ("top", "bottom")
+#: The pre-grasp pose's default height above the grasp pose [m].
+STANDOFF_M = 0.02
 
 
 def canonical_anchor_m(space, where: str = "top") -> np.ndarray:
@@ -85,10 +87,10 @@ class GraspFrame:
     anchor_m: tuple[float, float, float]
     offset_m: tuple[float, float, float]
     quat_wxyz: tuple[float, float, float, float]
-    standoff_m: float = 0.02
+    standoff_m: float = STANDOFF_M
 
     @classmethod
-    def from_demonstrations(cls, space, latents, wrist_pos_m, quat_wxyz, standoff_m: float = 0.02) -> "GraspFrame":
+    def from_demonstrations(cls, space, latents, wrist_pos_m, quat_wxyz, standoff_m: float = STANDOFF_M) -> "GraspFrame":
         """From demonstrated wrist positions (n, 3) (object frame) and the objects' latents (n, K)."""
         latents, wrist = np.atleast_2d(latents), np.atleast_2d(np.asarray(wrist_pos_m, float))
         if len(latents) != len(wrist) or len(wrist) == 0:
@@ -121,6 +123,6 @@ class GraspFrame:
         try:
             data = json.loads(Path(path).read_text())
             return cls(tuple(data["anchor_m"]), tuple(data["offset_m"]), tuple(data["quat_wxyz"]),
-                       float(data.get("standoff_m", 0.02)))
+                       float(data.get("standoff_m", STANDOFF_M)))
         except (OSError, KeyError, ValueError, TypeError) as exc:
             raise LearningError(f"{path}: not a grasp frame written by GraspFrame.save ({exc})") from exc

@@ -23,6 +23,7 @@ from exograsp import sim_scenario
 from exograsp.build import SceneOverride
 from exograsp.lockstep import LockstepSession
 from exograsp.spec_io import load_spec
+from learning.grasp_frame import STANDOFF_M
 from recordings.export import ExportFilter, rows_of
 from recordings.reader import Recording
 from recordings.recorder import Recorder
@@ -67,8 +68,6 @@ GRASP_TYPES = {
     "glass": (DemoGraspType("wrap", "glass_wrap", (0.0, 0.0, 0.0)),),
     "mug": (DemoGraspType("wrap", "mug_wrap", (0.0, 0.0, 0.0)),),
 }
-#: The pre-grasp pose's height above the grasp pose [m] (``learning.grasp_frame``'s standoff).
-STANDOFF_M = 0.02
 #: The open hand's least distance to the table at a type's pre-grasp pose for the operator to take it [m].
 TABLE_CLEARANCE_M = 0.005
 
