@@ -82,9 +82,9 @@ def _free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def _hand_node_under(flood_hz: float, duration_s: float = 2.5) -> tuple[dict, int]:
+def _hand_node_under(flood_hz: float, duration_s: float = 2.5, key: str = topics.HAND_COMMANDS) -> tuple[dict, int]:
     """Run a sim hand node process, scheduled as 'exograsp session' runs it (SCHED_FIFO at
-    the spec's priority), while a raw Zenoh client publishes valid hand commands at
+    the spec's priority, niced and pinned to the spec's hand CPU), while a raw Zenoh client publishes valid hand commands at
     ``flood_hz`` (bursts of 100); return the node's final summary (``fifo``: whether the
     system granted the real-time policy) and the commands sent."""
     import zenoh
@@ -93,7 +93,8 @@ def _hand_node_under(flood_hz: float, duration_s: float = 2.5) -> tuple[dict, in
     proc = subprocess.Popen([sys.executable, "-m", "exograsp", "node", "hand", "--driver", "sim",
                              "--listen", endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                            preexec_fn=scheduling(0, None, ProcessSpec.low_level_fifo_priority))
+                            preexec_fn=scheduling(ProcessSpec.low_level_nice, ProcessSpec.low_level_cpus[1],
+                                                  ProcessSpec.low_level_fifo_priority))
     sent = 0
     try:
         conf = zenoh.Config()
@@ -107,7 +108,7 @@ def _hand_node_under(flood_hz: float, duration_s: float = 2.5) -> tuple[dict, in
                 if select.select([proc.stdout], [], [], 0.1)[0]:
                     break
             assert '"ready"' in proc.stdout.readline()
-            pub = session.declare_publisher(topics.HAND_COMMANDS)
+            pub = session.declare_publisher(key)
             time.sleep(0.5)
             t0 = time.monotonic()
             while time.monotonic() - t0 < duration_s:
@@ -140,8 +141,10 @@ def _cpu_s(pid: int) -> float:
 def test_a_20_khz_command_flood_is_shed_and_costs_the_hand_loop_no_deadline():
     """The flood's cost is measured against the same node without it: CPU time (without
     shedding a 20 kHz flood costs the node ~0.7 s of CPU per second; the mailbox and the
-    budget leave ~0.1 s), and overruns. The node runs as a session runs it, under SCHED_FIFO:
-    only its loop thread keeps that policy (Zenoh's threads, which take the flood in, run at
+    budget leave ~0.1 s), and overruns. The node runs as a session runs it, under SCHED_FIFO
+    and pinned to the hand's CPU (unpinned, on the idle 2-core machine of 2026-12-23, the
+    flood's receiving threads slowed the loop's own steps: 4-14 % late starts against
+    0.2-2 % quiet; pinned 0.7-5.8 against 0.3-1.3): only its loop thread keeps that policy (Zenoh's threads, which take the flood in, run at
     the normal one; when they inherited FIFO they took the flood at the loop's own priority).
     Then the flood costs the loop ~1 point of overruns or less on a quiet machine, bounded
     here at 5 (the shared 2-core machine at a load average of ~40, with other engineers'

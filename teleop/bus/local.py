@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 from collections import deque
+from collections.abc import Callable
 
 from teleop.bus.transport import Callback, _BusBase, _check_capacity, _SafeCallback
 from teleop.errors import BusError
@@ -53,10 +54,13 @@ class LocalMailbox:
     def __call__(self, key: str, payload: bytes) -> None:
         self._waiting.append((key, payload))
 
-    def drain(self) -> list[tuple[str, bytes]]:
+    def drain(self, keep: Callable[[int], int] | None = None) -> list[tuple[str, bytes]]:
+        """Take every waiting payload; return the newest ``keep(n)`` of the ``n`` taken (all
+        without ``keep``), oldest first."""
         out = list(self._waiting)
         self._waiting.clear()
-        return out
+        k = len(out) if keep is None or not out else keep(len(out))
+        return out[len(out) - k:]
 
     def close(self) -> None:
         if self.subscription is not None:

@@ -171,12 +171,14 @@ class ZenohMailbox:
     def __init__(self, subscriber) -> None:
         self._sub = subscriber
 
-    def drain(self) -> list[tuple[str, bytes]]:
-        """Every waiting ``(key, payload)``, oldest first (empty when none)."""
-        out, try_recv = [], self._sub.try_recv
+    def drain(self, keep: Callable[[int], int] | None = None) -> list[tuple[str, bytes]]:
+        """Take every waiting sample; return the newest ``keep(n)`` of the ``n`` taken (all
+        without ``keep``) as ``(key, payload)``, oldest first. Only those are copied out."""
+        samples, try_recv = [], self._sub.try_recv
         while (sample := try_recv()) is not None:
-            out.append((str(sample.key_expr), sample.payload.to_bytes()))
-        return out
+            samples.append(sample)
+        k = len(samples) if keep is None or not samples else keep(len(samples))
+        return [(str(s.key_expr), s.payload.to_bytes()) for s in samples[len(samples) - k:]]
 
     def close(self) -> None:
         self._sub.undeclare()

@@ -194,11 +194,8 @@ class JointCommandInbox:
 
     def poll(self) -> None:
         """Take in the waiting payloads, oldest first; past the budget the oldest are shed."""
-        waiting = self._box.drain()
-        if not waiting:
-            return
-        k = self.budget.take_up_to(self.clock.now_s(), len(waiting))
-        for key, payload in waiting[len(waiting) - k:]:
+        now_s = self.clock.now_s()
+        for key, payload in self._box.drain(lambda n: self.budget.take_up_to(now_s, n)):
             self._on_payload(key, payload)
 
     def _on_payload(self, key: str, payload: bytes) -> None:
