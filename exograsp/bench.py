@@ -80,11 +80,14 @@ def run_all(files: list[Path], quick: bool, timeout_s: float = 1800.0, echo=None
         if echo:
             echo(f"running {path.stem} ...")
         cmd = [sys.executable, "-m", "exograsp.bench", "--child", str(path)] + (["--quick"] if quick else [])
+        t0 = time.perf_counter()
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=os.environ.copy())
         except subprocess.TimeoutExpired:
             failures.append(f"{path.stem}: timed out after {timeout_s:.0f} s")
             continue
+        if echo:
+            echo(f"  {path.stem}: {time.perf_counter() - t0:.1f} s")
         line = next((ln for ln in reversed(proc.stdout.splitlines()) if ln.startswith("[")), None)
         if proc.returncode != 0 or line is None:
             tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
