@@ -10,11 +10,14 @@ space's deformation field moves it with the instance's latent ``x``
     a(x) = a_c + Σ_m exp(-|a_c - C_m|² / 2β²) W(x)_m                     (object frame)
 
 and the inferred pose (R, t) puts it in the world: ``R a(x) + t``. The wrist's offset ``d``
-(3,) from the anchor, in the object frame, is the mean over the demonstrations of
-``wrist_i - a(x_i)`` (each demonstrated object stood at the table origin, ``x_i`` its
-inferred latent). The pre-grasp pose of a new instance is then
+(3,) from the anchor, in the object frame, is fitted to the demonstrations' ``wrist_i -
+a(x_i)`` (each demonstrated object stood at the table origin, ``x_i`` its inferred latent):
+their mean, or an affine function of the latent ``d(x) = d_0 + D (x - x̄)`` (least squares)
+where that predicts a left-out demonstration better (leave-one-out squared error, the
+anchor chosen by the same score): an operator who holds the fingertips lower for a larger
+ball is followed. The pre-grasp pose of a new instance is then
 
-    p_wrist = R (a(x) + d + [0, 0, standoff_m]) + t,    R_wrist = R R_demo
+    p_wrist = R (a(x) + d(x) + [0, 0, standoff_m]) + t,    R_wrist = R R_demo
 
 (``standoff_m`` lifts it clear of the object before the hand moves in until contact), so
 the approach follows the instance's size and the object's yaw.
@@ -33,6 +36,8 @@ from learning.errors import LearningError
 
 
 ANCHORS = ("top", "bottom")
+#: An affine offset is taken over the constant one where its leave-one-out error is below this share of the constant's.
+AFFINE_GAIN = 0.9
 #: The pre-grasp pose's default height above the grasp pose [m].
 STANDOFF_M = 0.02
 
@@ -82,33 +87,54 @@ def matrix_to_quat(R) -> np.ndarray:
 @dataclass(frozen=True)
 class GraspFrame:
     """anchor_m (3,) on the canonical model; offset_m (3,) wrist minus carried anchor (object
-    frame); quat_wxyz (4,) the demonstrations' wrist orientation; standoff_m (0.02)."""
+    frame) at the latent ``latent_mean_``; ``offset_per_latent_m`` (3, K) its change per unit
+    of latent (empty: a constant offset); quat_wxyz (4,) the demonstrations' wrist
+    orientation; standoff_m (0.02)."""
 
     anchor_m: tuple[float, float, float]
     offset_m: tuple[float, float, float]
     quat_wxyz: tuple[float, float, float, float]
     standoff_m: float = STANDOFF_M
+    offset_per_latent_m: tuple[tuple[float, ...], ...] = ()
+    latent_mean: tuple[float, ...] = ()
 
     @classmethod
     def from_demonstrations(cls, space, latents, wrist_pos_m, quat_wxyz, standoff_m: float = STANDOFF_M) -> "GraspFrame":
-        """From demonstrated wrist positions (n, 3) (object frame) and the objects' latents (n, K)."""
+        """From demonstrated wrist positions (n, 3) (object frame) and the objects' latents (n, K):
+        the anchor and offset model (constant or affine in x) of least leave-one-out squared
+        error (ties: the top, the constant)."""
         latents, wrist = np.atleast_2d(latents), np.atleast_2d(np.asarray(wrist_pos_m, float))
         if len(latents) != len(wrist) or len(wrist) == 0:
             raise LearningError(f"one latent per demonstrated wrist position, got {len(latents)} and {len(wrist)}")
+        x_mean = latents.mean(axis=0)
+        designs = {"constant": np.ones((len(latents), 1)),
+                   "affine": np.column_stack([np.ones(len(latents)), latents - x_mean])}
+        offsets = {where: wrist - np.stack([carried_anchor_m(space, x, canonical_anchor_m(space, where))
+                                            for x in latents]) for where in ANCHORS}
         best = None
-        for where in ANCHORS:  # the anchor the wrists keep the steadier offset from (ties: the top)
-            anchor = canonical_anchor_m(space, where)
-            offsets = wrist - np.stack([carried_anchor_m(space, x, anchor) for x in latents])
-            spread = float(offsets.var(axis=0).sum())
-            if best is None or spread < best[0] - 1e-12:
-                best = (spread, anchor, offsets)
-        _, anchor, offsets = best
-        return cls(tuple(anchor), tuple(offsets.mean(axis=0)), tuple(float(v) for v in quat_wxyz), standoff_m)
+        for kind, X in designs.items():  # the constant first: an affine offset must beat it clearly
+            for where in ANCHORS:
+                fitted = _loo_least_squares(X, offsets[where])
+                if fitted is None or best is not None and not (
+                        fitted[0] < (AFFINE_GAIN if kind != best[2] else 1.0) * best[0] - 1e-12):
+                    continue
+                best = (fitted[0], canonical_anchor_m(space, where), kind, fitted[1])
+        _, anchor, kind, B = best
+        slope = tuple(tuple(float(v) for v in row) for row in B[1:].T) if kind == "affine" else ()
+        return cls(tuple(float(v) for v in anchor), tuple(float(v) for v in B[0]), tuple(float(v) for v in quat_wxyz),
+                   standoff_m, slope, tuple(float(v) for v in x_mean) if slope else ())
+
+    def offset_at(self, x) -> np.ndarray:
+        """The wrist's offset from the carried anchor for latent ``x``: ``d_0 + D (x - x̄)`` (3,)."""
+        d = np.asarray(self.offset_m, float)
+        if self.offset_per_latent_m:
+            d = d + np.asarray(self.offset_per_latent_m) @ (np.atleast_1d(np.asarray(x, float)) - self.latent_mean)
+        return d
 
     def wrist_pose(self, space, x, R=None, t=None) -> tuple[np.ndarray, np.ndarray]:
         """Pre-grasp wrist (position (3,) [m], quaternion (4,) w x y z) in the view's frame for
         the latent ``x`` and the object pose ``R`` (3, 3), ``t`` (3,) (default: identity)."""
-        local = carried_anchor_m(space, x, self.anchor_m) + np.asarray(self.offset_m) + [0.0, 0.0, self.standoff_m]
+        local = carried_anchor_m(space, x, self.anchor_m) + self.offset_at(x) + [0.0, 0.0, self.standoff_m]
         R = np.eye(3) if R is None else np.asarray(R, float)
         t = np.zeros(3) if t is None else np.asarray(t, float)
         return R @ local + t, matrix_to_quat(R @ quat_to_matrix(self.quat_wxyz))
@@ -123,6 +149,23 @@ class GraspFrame:
         try:
             data = json.loads(Path(path).read_text())
             return cls(tuple(data["anchor_m"]), tuple(data["offset_m"]), tuple(data["quat_wxyz"]),
-                       float(data.get("standoff_m", STANDOFF_M)))
+                       float(data.get("standoff_m", STANDOFF_M)),
+                       tuple(tuple(float(v) for v in row) for row in data.get("offset_per_latent_m", ())),
+                       tuple(float(v) for v in data.get("latent_mean", ())))
         except (OSError, KeyError, ValueError, TypeError) as exc:
             raise LearningError(f"{path}: not a grasp frame written by GraspFrame.save ({exc})") from exc
+
+
+def _loo_least_squares(X: np.ndarray, Y: np.ndarray) -> tuple[float, np.ndarray] | None:
+    """Least squares ``Y ≈ X B`` ((n, p), (n, 3)): (the leave-one-out squared error summed over
+    the rows and columns, ``e_i / (1 - h_ii)`` with the hat matrix's diagonal, and ``B`` (p, 3));
+    None where a left-out row is not predictable (n <= p or some ``h_ii`` = 1)."""
+    n, p = X.shape
+    if n <= p or np.linalg.matrix_rank(X) < p:
+        return None
+    B, *_ = np.linalg.lstsq(X, Y, rcond=None)
+    h = np.einsum("ij,ji->i", X, np.linalg.pinv(X))
+    if np.any(h > 1.0 - 1e-9):
+        return None
+    loo = (Y - X @ B) / (1.0 - h)[:, None]
+    return float((loo ** 2).sum()), B

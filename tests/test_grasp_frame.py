@@ -67,9 +67,31 @@ def test_the_anchor_is_the_one_the_demonstrated_wrists_keep_steady(sphere_space)
     fixed = np.column_stack([np.full(len(tops), -0.12), np.zeros(len(tops)), np.full(len(tops), 0.09)])
     top_frame = GraspFrame.from_demonstrations(space, space.latents_, on_top, (0.5, -0.5, 0.5, -0.5))
     table_frame = GraspFrame.from_demonstrations(space, space.latents_, fixed, (0.5, -0.5, 0.5, -0.5))
-    assert top_frame.anchor_m[2] > 0.03 and abs(table_frame.anchor_m[2]) < 0.01  # top vs bottom centre
     heights_top = [top_frame.wrist_pose(space, x)[0][2] for x in space.latents_]
     heights_fixed = [table_frame.wrist_pose(space, x)[0][2] for x in space.latents_]
     np.testing.assert_allclose(heights_top, tops + 0.03 + 0.02, atol=0.006)  # standoff 0.02 above the grasp
     np.testing.assert_allclose(heights_fixed, 0.09 + 0.02, atol=0.006)
     assert np.ptp(heights_top) > 0.01  # the sizes differ: a constant would fail the first check
+
+
+def test_an_offset_that_changes_with_the_size_is_learned_and_predicts_a_left_out_demonstration(sphere_space):
+    """The operator holds the fingertips' palm 0.33 mm higher per mm of lower ball top (as
+    ``exograsp.experiment.demos`` does): fitted on four demonstrations, the frame puts the
+    fifth ball's wrist where the rule puts it (the constant offset of the mean misses it by
+    millimetres); a steady height stays steady."""
+    objects, space = sphere_space
+    tops = np.array([o.vertices_m[:, 2].max() for o in objects])
+    rule = 0.09 - 0.33 * (tops - 0.06)
+    wrists = np.column_stack([np.full(len(tops), -0.12), np.zeros(len(tops)), rule])
+    constant_miss = []
+    for out in range(len(tops)):
+        keep = np.arange(len(tops)) != out
+        frame = GraspFrame.from_demonstrations(space, space.latents_[keep], wrists[keep], (0.5, -0.5, 0.5, -0.5))
+        assert frame.offset_per_latent_m  # affine in the latent
+        z = frame.wrist_pose(space, space.latents_[out])[0][2] - frame.standoff_m
+        assert abs(z - rule[out]) < 0.0015, (out, z, rule[out])
+        constant_miss.append(abs(wrists[keep, 2].mean() - rule[out]))  # what a constant offset would predict
+    assert max(constant_miss) > 0.003, constant_miss
+    fixed = np.column_stack([np.full(len(tops), -0.12), np.zeros(len(tops)), np.full(len(tops), 0.09)])
+    steady = GraspFrame.from_demonstrations(space, space.latents_, fixed, (1, 0, 0, 0))
+    np.testing.assert_allclose([steady.wrist_pose(space, x)[0][2] for x in space.latents_], 0.11, atol=1e-3)

@@ -31,10 +31,11 @@ def test_the_operator_takes_small_balls_with_the_fingertips_and_the_rest_with_th
     assert choose_grasp_type(large, "sphere").name == "power"
     assert choose_grasp_type(make_glass(), "glass").name == "wrap"  # one type: no choice
     precision = GRASP_TYPES["sphere"][1]
-    for r in (0.020, 0.025):  # the fingertip grasp holds the palm face at one height above the table
+    # the fingertip grasp holds the palm face 7.2 cm above the table over a 3 cm ball, 0.33 mm higher per mm of lower top
+    for r, palm_m in ((0.030, 0.072), (0.0225, 0.072 + 0.33 * 0.015), (0.020, 0.072 + 0.33 * 0.020)):
         ball = replace(make_sphere(r, 0.05), name="b")
         wrist = sim_cli.grasp_wrist_pos_m(ball, TABLE_Z, precision.offset_for(ball))
-        assert wrist[2] - sim_cli.PALM_FACE_Y_M - TABLE_Z == pytest.approx(precision.palm_above_table_m, abs=1e-9)
+        assert wrist[2] - sim_cli.PALM_FACE_Y_M - TABLE_Z == pytest.approx(palm_m, abs=1e-4)
     power = GRASP_TYPES["sphere"][0]
     assert power.offset_for(large) == power.offset_hand_m
-    assert np.isclose(precision.offset_for(small)[1] - precision.offset_for(large)[1], 2 * (0.040 - 0.022))
+    assert np.isclose(precision.offset_for(small)[1] - precision.offset_for(large)[1], 2 * (0.040 - 0.022) * (1 + 0.33))

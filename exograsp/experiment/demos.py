@@ -39,32 +39,51 @@ from sim_backend.virtual_operator import VirtualOperator
 class DemoGraspType:
     """One way the operator grasps a category's objects: ``name``, the operator's ``program``
     (``sim_backend/postures/programs``), the wrist's grasp offset in the hand frame [m] (see
-    ``sim_scenario``) and ``press`` (its execution: ``learning.grasp_types.GraspType``)."""
+    ``sim_scenario``) and ``press`` (its execution: ``learning.grasp_types.GraspType``).
+    ``palm_above_table_m`` (None: the offset's own height) holds the palm face at
+    ``palm_above_table_m + palm_rise_per_top * (top - PALM_REFERENCE_TOP_M)`` above the table."""
 
     name: str
     program: str
     offset_hand_m: tuple[float, float, float]
     press: bool = True
     palm_above_table_m: float | None = None
+    palm_rise_per_top: float = 0.0
+
+    def palm_height_m(self, obj) -> float | None:
+        """The palm face's height above the table for ``obj`` [m] (None: not held at a height)."""
+        if self.palm_above_table_m is None:
+            return None
+        top_m = float(obj.vertices_m[:, 2].max())
+        return self.palm_above_table_m + self.palm_rise_per_top * (top_m - PALM_REFERENCE_TOP_M)
 
     def offset_for(self, obj) -> tuple[float, float, float]:
         """The hand-frame grasp offset for ``obj``: ``offset_hand_m``, its palm-normal (y)
-        component replaced where ``palm_above_table_m`` holds the palm face at that height above
-        the table (``sim_backend.cli.grasp_wrist_pos_m``: palm face = table + top + y - PRESS_M)."""
-        if self.palm_above_table_m is None:
+        component replaced where the palm face is held at ``palm_height_m`` above the table
+        (``sim_backend.cli.grasp_wrist_pos_m``: palm face = table + top + y - PRESS_M)."""
+        palm_m = self.palm_height_m(obj)
+        if palm_m is None:
             return self.offset_hand_m
         top_m = float(obj.vertices_m[:, 2].max())
         x, _, z = self.offset_hand_m
-        return (x, self.palm_above_table_m - top_m + sim_cli.PRESS_M, z)
+        return (x, palm_m - top_m + sim_cli.PRESS_M, z)
+
+
+#: The object top at which a held palm height is ``palm_above_table_m`` [m] (a 3 cm ball's).
+PALM_REFERENCE_TOP_M = 0.060
 
 
 #: The operator's grasp types per category, in order of preference. A small ball's top is too
 #: low for the palm-down power grasp (the open thumb would reach the table at its pre-grasp
 #: pose): the operator takes it with the fingertips (a quadpod), the palm face 7.2 cm above the
-#: table (on balls of 20-28 mm radius the lift held best there: 7.1-7.3 cm).
+#: table for a 3 cm ball and 0.33 mm higher per mm of lower top (7.7 cm for a 2.25 cm ball). On
+#: the validation balls, lifted with the learned grasp of a model demonstrated at 7.2 cm, the
+#: balls of 22-24 mm held 5 mm higher and slipped at 7.2 cm; of a model demonstrated at 7.7 cm,
+#: those of 30-31 mm missed or slipped.
 GRASP_TYPES = {
     "sphere": (DemoGraspType("power", "power_sphere_firm", sim_scenario.GRASP_OFFSET_FOR_OBJECT["sphere"]),
-               DemoGraspType("precision", "quadpod_firm", (-0.01, 0.0, 0.02), press=False, palm_above_table_m=0.072)),
+               DemoGraspType("precision", "quadpod_firm", (-0.01, 0.0, 0.02), press=False, palm_above_table_m=0.072,
+                             palm_rise_per_top=-0.33)),
     "glass": (DemoGraspType("wrap", "glass_wrap", (0.0, 0.0, 0.0)),),
     "mug": (DemoGraspType("wrap", "mug_wrap", (0.0, 0.0, 0.0)),),
 }
