@@ -1,7 +1,9 @@
 """The whole experiment from scratch: per category training data and model, then the
 evaluation on novel objects, then ``OUT/results.json`` and ``OUT/report.md``.
 
-Sizes: the paper's 9 training spheres and 16 training glasses (12 mugs); ``quick`` uses 3
+Sizes: 16 training spheres (the paper's 9; with two grasp types, 12 left a 5 mm gap at the
+operator's switch from fingertips to palm, where the learned choice fell), 16 training glasses
+(12 mugs); ``quick`` uses 3
 training objects per category, shorter CPD runs, a 2 s hold and the ablations on the first test
 object only, so a test runs it end to end.
 """
@@ -33,7 +35,7 @@ from sim_backend.lift_test import LiftConfig
 from sim_backend.objects import MESH_SUFFIXES, load_mesh_object
 
 CATEGORIES = ("sphere", "glass", "mug")
-N_TRAIN = {"sphere": 12, "glass": 16, "mug": 12}
+N_TRAIN = {"sphere": 16, "glass": 16, "mug": 12}
 N_TRAIN_QUICK = 3
 #: Object streams of ``generate_instances`` (0 is training) and pose streams of the evaluation.
 TEST_STREAM, VALIDATION_STREAM = 1, 2
