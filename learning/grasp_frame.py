@@ -87,7 +87,7 @@ def matrix_to_quat(R) -> np.ndarray:
 @dataclass(frozen=True)
 class GraspFrame:
     """anchor_m (3,) on the canonical model; offset_m (3,) wrist minus carried anchor (object
-    frame) at the latent ``latent_mean_``; ``offset_per_latent_m`` (3, K) its change per unit
+    frame) at the latent ``latent_mean``; ``offset_per_latent_m`` (3, K) its change per unit
     of latent (empty: a constant offset); quat_wxyz (4,) the demonstrations' wrist
     orientation; standoff_m (0.02)."""
 
@@ -109,16 +109,18 @@ class GraspFrame:
         x_mean = latents.mean(axis=0)
         designs = {"constant": np.ones((len(latents), 1)),
                    "affine": np.column_stack([np.ones(len(latents)), latents - x_mean])}
-        offsets = {where: wrist - np.stack([carried_anchor_m(space, x, canonical_anchor_m(space, where))
-                                            for x in latents]) for where in ANCHORS}
-        best = None
+        anchors = {where: canonical_anchor_m(space, where) for where in ANCHORS}
+        offsets = {where: wrist - np.stack([carried_anchor_m(space, x, a) for x in latents])
+                   for where, a in anchors.items()}
+        best = None  # (leave-one-out error, anchor, kind, B)
         for kind, X in designs.items():  # the constant first: an affine offset must beat it clearly
             for where in ANCHORS:
                 fitted = _loo_least_squares(X, offsets[where])
-                if fitted is None or best is not None and not (
-                        fitted[0] < (AFFINE_GAIN if kind != best[2] else 1.0) * best[0] - 1e-12):
+                if fitted is None:
                     continue
-                best = (fitted[0], canonical_anchor_m(space, where), kind, fitted[1])
+                bar = np.inf if best is None else best[0] * (AFFINE_GAIN if kind != best[2] else 1.0) - 1e-12
+                if fitted[0] < bar:
+                    best = (fitted[0], anchors[where], kind, fitted[1])
         _, anchor, kind, B = best
         slope = tuple(tuple(float(v) for v in row) for row in B[1:].T) if kind == "affine" else ()
         return cls(tuple(float(v) for v in anchor), tuple(float(v) for v in B[0]), tuple(float(v) for v in quat_wxyz),

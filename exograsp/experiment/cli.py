@@ -37,7 +37,7 @@ def register(subparsers) -> None:
                         "paper's 31 postures), or load a saved one (default: auto = category, which lifted the "
                         "most validation objects)")
     p.add_argument("--n-train", type=int, default=0,
-                   help="training objects per category (default: 12 spheres, the paper's 16 glasses; 12 mugs)")
+                   help="training objects per category (default: 16 spheres, the paper's 16 glasses; 12 mugs)")
     p.add_argument("--ablation-n", type=int, default=0,
                    help="run the mean/nearest/no-IK ablations on the first N test objects only (default: all; 1 with "
                         "--quick)")

@@ -7,7 +7,7 @@ import threading
 from collections import deque
 from collections.abc import Callable
 
-from teleop.bus.transport import Callback, _BusBase, _check_capacity, _SafeCallback
+from teleop.bus.transport import Callback, _BusBase, _check_capacity, _newest_kept, _SafeCallback
 from teleop.errors import BusError
 
 
@@ -59,8 +59,7 @@ class LocalMailbox:
         without ``keep``), oldest first."""
         out = list(self._waiting)
         self._waiting.clear()
-        k = len(out) if keep is None or not out else keep(len(out))
-        return out[len(out) - k:]
+        return _newest_kept(out, keep)
 
     def close(self) -> None:
         if self.subscription is not None:

@@ -139,6 +139,14 @@ def _check_capacity(capacity: int) -> None:
         raise BusError(f"a mailbox holds at least one sample; got capacity={capacity!r}")
 
 
+def _newest_kept(items: list, keep: Callable[[int], int] | None) -> list:
+    """The newest ``keep(n)`` of the ``n`` ``items`` (all without ``keep``; ``keep`` is not
+    called when there are none), oldest first."""
+    if keep is None or not items:
+        return items
+    return items[len(items) - keep(len(items)):]
+
+
 # ---------------------------------------------------------------------------- Zenoh
 
 
@@ -177,8 +185,7 @@ class ZenohMailbox:
         samples, try_recv = [], self._sub.try_recv
         while (sample := try_recv()) is not None:
             samples.append(sample)
-        k = len(samples) if keep is None or not samples else keep(len(samples))
-        return [(str(s.key_expr), s.payload.to_bytes()) for s in samples[len(samples) - k:]]
+        return [(str(s.key_expr), s.payload.to_bytes()) for s in _newest_kept(samples, keep)]
 
     def close(self) -> None:
         self._sub.undeclare()

@@ -194,9 +194,12 @@ class JointCommandInbox:
 
     def poll(self) -> None:
         """Take in the waiting payloads, oldest first; past the budget the oldest are shed."""
-        now_s = self.clock.now_s()
-        for key, payload in self._box.drain(lambda n: self.budget.take_up_to(now_s, n)):
+        for key, payload in self._box.drain(self._tokens_for):
             self._on_payload(key, payload)
+
+    def _tokens_for(self, n: int) -> int:
+        """How many of ``n`` waiting commands the budget admits now."""
+        return self.budget.take_up_to(self.clock.now_s(), n)
 
     def _on_payload(self, key: str, payload: bytes) -> None:
         try:
