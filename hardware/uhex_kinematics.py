@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from hardware import uhex
@@ -44,6 +45,50 @@ __all__ = [  # the configs, ranges and errors live in hardware.uhex_config/uhex/
     "KinematicsConfigError", "KinematicsError", "LinkageClosureError", "LinkagePose", "UHexConfig",
     "UHexKinematics", "default_finger_configs",
 ]
+
+
+@numba.njit("Tuple((b1, f8, f8, f8, f8, f8, f8, f8, f8, f8))(f8[:], f8, f8, f8, f8, f8)", cache=True)
+def _closure_newton(k, phi, psi, q1, q2, rtol):
+    """Newton on the closure of one linkage (``FingerLinkage._newton``), in scalars: the terms
+    of q (contacts C1, C2 and their derivatives) once per solve, F_q only at the solution
+    (``tests/reference_formulations.py`` evaluates all of them every iteration; the results are
+    bit-identical). ``k``: the linkage's constants (``FingerLinkage._consts_a``). Returns
+    (converged, phi, psi, F_x (4 values, row-major), F_q[0][0], F_q[1][0], F_q[1][1])."""
+    ax, ay, r, p1x, p1y, p2x, p2y, t1, h1, t2, h2, l1, link1_sq, link2_sq = (
+        k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], k[9], k[10], k[11], k[12], k[13])
+    tol1, tol2 = rtol * link1_sq, rtol * link2_sq
+    u1x, u1y, n1x, n1y = math.cos(q1), -math.sin(q1), math.sin(q1), math.cos(q1)
+    a2 = q1 + q2
+    u2x, u2y, n2x, n2y = math.cos(a2), -math.sin(a2), math.sin(a2), math.cos(a2)
+    c1x, c1y = t1 * u1x + h1 * n1x, t1 * u1y + h1 * n1y
+    c2x, c2y = l1 * u1x + t2 * u2x + h2 * n2x, l1 * u1y + t2 * u2y + h2 * n2y
+    for _ in range(40):
+        cp, sp, cs, sn = math.cos(phi), math.sin(phi), math.cos(psi), math.sin(psi)
+        bx, by = ax + r * cp, ay + r * sp
+        r1x, r1y = cs * p1x - sn * p1y, sn * p1x + cs * p1y
+        r2x, r2y = cs * p2x - sn * p2y, sn * p2x + cs * p2y
+        dbx, dby = -r * sp, r * cp
+        e1x, e1y = bx + r1x - c1x, by + r1y - c1y
+        e2x, e2y = bx + r2x - c2x, by + r2y - c2y
+        f0, f1 = e1x * e1x + e1y * e1y - link1_sq, e2x * e2x + e2y * e2y - link2_sq
+        a, b = 2 * (e1x * dbx + e1y * dby), 2 * (e1x * -r1y + e1y * r1x)
+        c, d = 2 * (e2x * dbx + e2y * dby), 2 * (e2x * -r2y + e2y * r2x)
+        if abs(f0) < tol1 and abs(f1) < tol2:
+            d1x, d1y = -t1 * n1x + h1 * u1x, -t1 * n1y + h1 * u1y  # dC1/dq1
+            d22x, d22y = -t2 * n2x + h2 * u2x, -t2 * n2y + h2 * u2y  # dC2/dq2
+            d21x, d21y = -l1 * n1x + d22x, -l1 * n1y + d22y  # dC2/dq1
+            return (True, phi, psi, a, b, c, d, -2 * (e1x * d1x + e1y * d1y), -2 * (e2x * d21x + e2y * d21y),
+                    -2 * (e2x * d22x + e2y * d22y))
+        det = a * d - b * c
+        if det == 0.0 or not math.isfinite(det):
+            break
+        dphi = (d * f0 - b * f1) / det
+        dpsi = (-c * f0 + a * f1) / det
+        step = max(abs(dphi), abs(dpsi))
+        if step > 0.3:  # damp large steps so Newton stays on the assembly branch
+            dphi, dpsi = dphi * 0.3 / step, dpsi * 0.3 / step
+        phi, psi = phi - dphi, psi - dpsi
+    return False, phi, psi, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
 
 
 @dataclass(frozen=True)
@@ -77,6 +122,7 @@ class FingerLinkage:
         self._consts = (float(cfg.base_m[0]), float(cfg.base_m[1]), cfg.crank_m, tuple(cfg.coupler_p1_m),
                         tuple(cfg.coupler_p2_m), *cfg.contact1_m, *cfg.contact2_m, cfg.proximal_length_m,
                         cfg.link1_m**2, cfg.link2_m**2)
+        self._consts_a = np.array([*self._consts[:3], *self._consts[3], *self._consts[4], *self._consts[5:]])
         self._lo = np.radians([cfg.q1_range_deg[0], cfg.q2_range_deg[0]])
         self._hi = np.radians([cfg.q1_range_deg[1], cfg.q2_range_deg[1]])
         self._last: tuple | None = None  # (q1, q2, (phi, psi, F_x, F_q)) of the last solve
@@ -86,48 +132,10 @@ class FingerLinkage:
     # --- closure -------------------------------------------------------------------------
     def _newton(self, phi: float, psi: float, q1: float, q2: float, rtol: float = 1e-13):
         """Damped Newton on F(x, q) = 0 from (phi, psi): (phi, psi, F_x, F_q) at the
-        solution (the derivatives for the Jacobian come free), None if it does not converge.
-
-        F, F_x, F_q are written out in scalars (a 1 kHz loop solves each finger once or twice
-        per cycle): the terms of q (contacts C1, C2 and their derivatives) once per solve, F_q
-        only at the solution (``tests/reference_formulations.py`` evaluates all of them every
-        iteration; the results are bit-identical)."""
-        ax, ay, r, (p1x, p1y), (p2x, p2y), t1, h1, t2, h2, l1, link1_sq, link2_sq = self._consts
-        tol1, tol2 = rtol * self.config.link1_m**2, rtol * self.config.link2_m**2
-        u1x, u1y, n1x, n1y = math.cos(q1), -math.sin(q1), math.sin(q1), math.cos(q1)
-        a2 = q1 + q2
-        u2x, u2y, n2x, n2y = math.cos(a2), -math.sin(a2), math.sin(a2), math.cos(a2)
-        c1x, c1y = t1 * u1x + h1 * n1x, t1 * u1y + h1 * n1y
-        c2x, c2y = l1 * u1x + t2 * u2x + h2 * n2x, l1 * u1y + t2 * u2y + h2 * n2y
-        cos, sin, isfinite = math.cos, math.sin, math.isfinite
-        for _ in range(40):
-            cp, sp, cs, sn = cos(phi), sin(phi), cos(psi), sin(psi)
-            bx, by = ax + r * cp, ay + r * sp
-            r1x, r1y = cs * p1x - sn * p1y, sn * p1x + cs * p1y
-            r2x, r2y = cs * p2x - sn * p2y, sn * p2x + cs * p2y
-            dbx, dby = -r * sp, r * cp
-            e1x, e1y = bx + r1x - c1x, by + r1y - c1y
-            e2x, e2y = bx + r2x - c2x, by + r2y - c2y
-            f0, f1 = e1x * e1x + e1y * e1y - link1_sq, e2x * e2x + e2y * e2y - link2_sq
-            a, b = 2 * (e1x * dbx + e1y * dby), 2 * (e1x * -r1y + e1y * r1x)
-            c, d = 2 * (e2x * dbx + e2y * dby), 2 * (e2x * -r2y + e2y * r2x)
-            if abs(f0) < tol1 and abs(f1) < tol2:
-                d1x, d1y = -t1 * n1x + h1 * u1x, -t1 * n1y + h1 * u1y  # dC1/dq1
-                d22x, d22y = -t2 * n2x + h2 * u2x, -t2 * n2y + h2 * u2y  # dC2/dq2
-                d21x, d21y = -l1 * n1x + d22x, -l1 * n1y + d22y  # dC2/dq1
-                fq = ((-2 * (e1x * d1x + e1y * d1y), 0.0),
-                      (-2 * (e2x * d21x + e2y * d21y), -2 * (e2x * d22x + e2y * d22y)))
-                return phi, psi, ((a, b), (c, d)), fq
-            det = a * d - b * c
-            if det == 0.0 or not isfinite(det):
-                return None
-            dphi = (d * f0 - b * f1) / det
-            dpsi = (-c * f0 + a * f1) / det
-            step = max(abs(dphi), abs(dpsi))
-            if step > 0.3:  # damp large steps so Newton stays on the assembly branch
-                dphi, dpsi = dphi * 0.3 / step, dpsi * 0.3 / step
-            phi, psi = phi - dphi, psi - dpsi
-        return None
+        solution (the derivatives for the Jacobian come free), None if it does not converge
+        (``_closure_newton``, compiled: a 1 kHz loop solves each finger once or twice per cycle)."""
+        ok, phi, psi, a, b, c, d, fq0, fq1, fq2 = _closure_newton(self._consts_a, phi, psi, q1, q2, rtol)
+        return ((phi, psi, ((a, b), (c, d)), ((fq0, 0.0), (fq1, fq2))) if ok else None)
 
     def _fail(self, q1: float, q2: float, why: str) -> LinkageClosureError:
         c = self.config

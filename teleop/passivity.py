@@ -57,6 +57,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from hardware.config import dataclass_kwargs
@@ -172,7 +173,7 @@ class PortObserver:
 #: force-reduction factors tried, 0 (damper only) to 1 (the full command), (33,)
 S_GRID = np.linspace(0.0, 1.0, 33)
 #: the same from 1 down to 0, as floats (the order ``_force_scale`` tries them in)
-S_DOWN = S_GRID[::-1].tolist()
+S_DOWN = S_GRID[::-1].copy()
 #: how much the force scale may rise per step (0 to 1 in four steps)
 S_RISE = 0.25
 #: the smallest port response kept [rad/s per N m] (an infinitely heavy port is not believed)
@@ -204,7 +205,7 @@ class PortResponse:
     throws ``theta`` to nonsense (measured: -5.8 mJ on a delayed wall held for 13 s)."""
 
     def __init__(self, n_ports: int, kappa_floor, kappa0: float, lam: float = 0.99) -> None:
-        self.kappa_floor, self.lam = np.broadcast_to(np.asarray(kappa_floor, dtype=float), (n_ports,)), lam
+        self.kappa_floor, self.lam = np.broadcast_to(np.asarray(kappa_floor, dtype=float), (n_ports,)).copy(), lam
         self.theta = np.tile([2.0, -1.0, 0.5 * kappa0, 0.0, -0.5 * kappa0], (n_ports, 1))
         self.p = np.tile(np.diag([1e-2, 1e-2, 1e2 * kappa0, 1e2 * kappa0, 1e2 * kappa0]), (n_ports, 1, 1))
         self.p_trace_max = P_TRACE_GROWTH * np.trace(self.p, axis1=1, axis2=2)
@@ -212,29 +213,11 @@ class PortResponse:
         self.kappa = np.maximum(np.full(n_ports, kappa0), self.kappa_floor)
 
     def update(self, v: np.ndarray, tau_held: np.ndarray) -> np.ndarray:
-        """Feed ``v(n)`` and ``tau(n-1)``, the torque held over the last step; returns ``kappa``."""
-        phi = self.phi
-        phi[:, 2] = tau_held
-        pphi = np.einsum("nij,nj->ni", self.p, phi)
-        gain = pphi / (self.lam + np.einsum("ni,ni->n", phi, pphi))[:, None]
-        self.theta = self.theta + gain * (v - np.einsum("ni,ni->n", phi, self.theta))[:, None]
-        self.p = (self.p - gain[:, :, None] * pphi[:, None, :]) / self.lam
-        trace = np.trace(self.p, axis1=1, axis2=2)
-        wound = trace > self.p_trace_max  # no excitation (a port at rest): forgetting would blow P up
-        if wound.any():
-            self.p[wound] *= (self.p_trace_max[wound] / trace[wound])[:, None, None]
-        self.kappa = np.array([max(max(max(2.0 * t, k * KAPPA_DECAY), KAPPA_MIN), lo) for t, k, lo in  # relaxed
-                               zip(self.theta[:, 2].tolist(), self.kappa.tolist(), self.kappa_floor.tolist())])
-        phi[:, 3:], phi[:, 1] = phi[:, 2:4], phi[:, 0]  # the next regressor, tau(n) to fill in
-        phi[:, 0], phi[:, 2] = v, 0.0
+        """Feed ``v(n)`` and ``tau(n-1)``, the torque held over the last step; returns ``kappa``
+        (compiled: ``theta += g (v - phi.theta)``, ``g = P phi / (lam + phi.P phi)``, ``P = (P - g (P phi)^T) / lam``)."""
+        _rls_update(self.theta, self.p, self.phi, self.p_trace_max, self.kappa, self.kappa_floor,
+                    np.asarray(v, dtype=float), np.asarray(tau_held, dtype=float), self.lam)
         return self.kappa
-
-    def rest_velocity(self) -> list[float]:
-        """Per port, the part of the predicted ``v(n+1)`` not due to the next torque ``tau(n)``
-        (``v(n+1) = rest + kappa tau(n) / 2``)."""
-        t, phi = self.theta.tolist(), self.phi.tolist()
-        return [a[0] * b[0] + a[1] * b[1] + a[3] * b[3] + a[4] * b[4] for a, b in zip(t, phi)]
-
 
 class PassivityController:
     """One-port PO/PC on ``n_ports`` actuator ports (module docstring).
@@ -312,33 +295,45 @@ class PassivityController:
         return self.control(f, self.budget_j, dt)
 
     def control(self, f_nm: np.ndarray, budget_j: np.ndarray, dt_s: float) -> np.ndarray:
-        """The PC on an already observed step with budget ``budget_j`` (n_ports,) [J]. (Port by
-        port in scalars, bit-identical to the vectorised ``tests/reference_formulations.py``.)"""
-        cfg, r = self.config, self.response
-        gate2, prev, rest = cfg.velocity_gate_rad_s**2, self.force_scale.tolist(), r.rest_velocity()
-        cols = zip(*(np.asarray(x, dtype=float).tolist() for x in (self.torque_limit_nm, self.observer.velocity_rad_s,
-                                                                     f_nm, budget_j, r.kappa)))
-        out = []
-        for i, (lim, v, f, w, kappa) in enumerate(cols):
-            tau1, alpha, s = min(max(f, -lim), lim), 0.0, 1.0
-            if cfg.enabled:
-                # Hannaford & Ryu's damper on the deficit left with the command's passive part (its
-                # active part is force reduction's), capped at DAMPING_CAP_OF_M * M
-                e_pc = w + dt_s * max(-tau1 * v, 0.0)
-                if e_pc < 0.0 and v * v > gate2:
-                    alpha = -e_pc / (dt_s * (v * v))
-                alpha = min(alpha, DAMPING_CAP_OF_M / kappa)
-                s = _force_scale(tau1, alpha * v, lim, w, dt_s, rest[i], 0.5 * kappa, prev[i] + S_RISE)
-            tau_wanted = s * tau1 - alpha * v
-            tau = min(max(tau_wanted, -lim), lim)
-            out.append((tau, alpha, s, abs(f) > lim or tau != tau_wanted))
-        tau, self.alpha, self.force_scale, self.saturated = (np.array(x) for x in zip(*out))
+        """The PC on an already observed step with budget ``budget_j`` (n_ports,) [J] (compiled, port by port)."""
+        n, r = self.n_ports, self.response
+        tau, self.alpha, self.force_scale, self.saturated = np.empty(n), np.empty(n), self.force_scale.copy(), np.empty(n, bool)
+        _control(self.config.enabled, self.config.velocity_gate_rad_s**2, float(dt_s), self.torque_limit_nm,
+                 self.observer.velocity_rad_s, np.asarray(f_nm, dtype=float), np.asarray(budget_j, dtype=float),
+                 r.kappa, r.theta, r.phi, tau, self.alpha, self.force_scale, self.saturated)
         self.reduced = self.force_scale < 1.0
         self.observer.applied(tau)
         self.steps += 1
         return tau
 
 
+@numba.njit("void(f8[:, :], f8[:, :, :], f8[:, :], f8[:], f8[:], f8[:], f8[:], f8[:], f8)", cache=True, error_model="numpy")
+def _rls_update(theta, p, phi, p_trace_max, kappa, kappa_floor, v, tau_held, lam):
+    """``PortResponse.update`` in place, port by port."""
+    pphi = np.empty(5)
+    for i in range(theta.shape[0]):
+        phi[i, 2] = tau_held[i]
+        den, pred = 0.0, 0.0
+        for a in range(5):
+            pphi[a] = p[i, a, 0] * phi[i, 0] + p[i, a, 1] * phi[i, 1] + p[i, a, 2] * phi[i, 2] + \
+                p[i, a, 3] * phi[i, 3] + p[i, a, 4] * phi[i, 4]
+            den += phi[i, a] * pphi[a]
+            pred += phi[i, a] * theta[i, a]
+        err, trace = v[i] - pred, 0.0
+        for a in range(5):
+            g = pphi[a] / (lam + den)
+            theta[i, a] += g * err
+            for b in range(5):
+                p[i, a, b] = (p[i, a, b] - g * pphi[b]) / lam
+            trace += p[i, a, a]
+        if trace > p_trace_max[i]:  # no excitation (a port at rest): forgetting would blow P up
+            p[i] *= p_trace_max[i] / trace
+        kappa[i] = max(max(max(2.0 * theta[i, 2], kappa[i] * KAPPA_DECAY), KAPPA_MIN), kappa_floor[i])  # relaxed
+        phi[i, 4], phi[i, 3], phi[i, 1] = phi[i, 3], phi[i, 2], phi[i, 0]  # the next regressor, tau(n) to fill in
+        phi[i, 0], phi[i, 2] = v[i], 0.0
+
+
+@numba.njit("f8(f8, f8, f8, f8, f8, f8, f8, f8)", cache=True, error_model="numpy")
 def _force_scale(tau1: float, alpha_v: float, lim: float, budget_j: float, dt_s: float, rest: float, half_kappa: float,
                  s_max: float) -> float:
     """The largest ``s`` of ``S_GRID``, at most ``s_max`` (``S_RISE`` above the last one: a cut
@@ -347,14 +342,36 @@ def _force_scale(tau1: float, alpha_v: float, lim: float, budget_j: float, dt_s:
     ``tau(s) = clip(s tau1 - alpha v)`` as applied and ``v_next = rest + kappa tau / 2``
     (``PortResponse``); where none does, the one predicting the most energy (``s = 0``: the
     damper only). Searched from the top: most steps keep the full force."""
-    e_pred = []
+    best_s, best_e = 1.0, -math.inf
     for s in S_DOWN:
         tau = min(max(s * tau1 - alpha_v, -lim), lim)
         e = budget_j - dt_s * tau * (rest + half_kappa * tau)
         if e >= 0.0 and s <= s_max:
             return s
-        e_pred.append(e)
-    return S_DOWN[int(np.argmax(e_pred))]
+        if e > best_e:
+            best_s, best_e = s, e
+    return best_s
+
+
+@numba.njit("void(b1, f8, f8, f8[:], f8[:], f8[:], f8[:], f8[:], f8[:, :], f8[:, :], f8[:], f8[:], f8[:], b1[:])",
+            cache=True, error_model="numpy")
+def _control(enabled, gate2, dt_s, limit, velocity, f_nm, budget_j, kappa, theta, phi, tau, alpha, scale, saturated):
+    """``PassivityController.control``: writes ``tau``, ``alpha``, ``scale`` (in: the last one) and ``saturated``."""
+    for i in range(tau.shape[0]):
+        lim, v, f, w = limit[i], velocity[i], f_nm[i], budget_j[i]
+        tau1, a, s = min(max(f, -lim), lim), 0.0, 1.0
+        if enabled:
+            # Hannaford & Ryu's damper on the deficit left with the command's passive part (its
+            # active part is force reduction's), capped at DAMPING_CAP_OF_M * M
+            e_pc = w + dt_s * max(-tau1 * v, 0.0)
+            if e_pc < 0.0 and v * v > gate2:
+                a = -e_pc / (dt_s * (v * v))
+            a = min(a, DAMPING_CAP_OF_M / kappa[i])
+            rest = theta[i, 0] * phi[i, 0] + theta[i, 1] * phi[i, 1] + theta[i, 3] * phi[i, 3] + theta[i, 4] * phi[i, 4]
+            s = _force_scale(tau1, a * v, lim, w, dt_s, rest, 0.5 * kappa[i], scale[i] + S_RISE)
+        tau_wanted = s * tau1 - a * v
+        tau[i] = min(max(tau_wanted, -lim), lim)
+        alpha[i], scale[i], saturated[i] = a, s, abs(f) > lim or tau[i] != tau_wanted
 
 
 def damping_cap_nm_s_rad(jacobian, inertia_kg_m2, dt_s: float) -> float:

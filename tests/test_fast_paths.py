@@ -74,26 +74,32 @@ def _passivity_inputs(rng, n_ports: int, n_steps: int):
     (5, PassivityConfig()), (5, PassivityConfig(credit_limit_j=1e-5, torque_limit_nm=(0.3, 0.35, 0.35, 0.3, 0.25))),
     (1, PassivityConfig(port_mass_nm_s_rad=0.05)), (12, PassivityConfig(enabled=False)),
     (7, PassivityConfig(initial_mass_nm_s_rad=0.5, velocity_gate_rad_s=0.05))])
-def test_passivity_controller_is_bit_identical_to_the_vectorised_form(rng, n_ports, config):
+def test_passivity_controller_equals_the_vectorised_form(rng, n_ports, config):
     """Every output and attribute of every step, on a sequence that reaches the full force,
     force reduction, the damper, the fallback (no factor keeps the budget), saturation and
-    the covariance bound."""
+    the covariance bound. The compiled identification sums in another order than ``einsum``,
+    so each step starts the reference from the compiled one's identification state and both
+    must agree to 1e-9 (the identification cancels digits; a last-bit difference would otherwise grow over 3000 steps)."""
     fast, slow = PassivityController(1e-3, n_ports, config), ref.PassivityController(1e-3, n_ports, config)
     q, f, no_command, clipped = _passivity_inputs(rng, n_ports, 3000)
     seen = {"reduced": 0, "damped": 0, "zero": 0, "saturated": 0}
+    close = dict(rtol=1e-9, atol=1e-18)
     for k in range(q.shape[0]):
+        slow.response.theta, slow.response.p = fast.response.theta.copy(), fast.response.p.copy()
+        slow.response.phi, slow.response.kappa = fast.response.phi.copy(), fast.response.kappa.copy()
         if no_command[k]:
             fast.observe(q[k]), slow.observe(q[k])
         else:
-            np.testing.assert_array_equal(fast.filter(q[k], f[k]), slow.filter(q[k], f[k]))
+            np.testing.assert_allclose(fast.filter(q[k], f[k]), slow.filter(q[k], f[k]), **close)
             if clipped[k]:
                 tau = np.clip(slow.observer.tau_held_nm, -0.2, 0.2) * rng.choice([0.0, 1.0])
                 fast.applied(tau), slow.applied(tau)
         for name in ("energy_j", "budget_j", "velocity_rad_s", "kappa", "forfeited_j", "alpha", "force_scale",
                      "reduced", "saturated"):
-            np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=f"{name} at step {k}")
+            np.testing.assert_allclose(getattr(fast, name), getattr(slow, name), err_msg=f"{name} at step {k}", **close)
         for name in ("theta", "p", "phi"):
-            np.testing.assert_array_equal(getattr(fast.response, name), getattr(slow.response, name), err_msg=name)
+            a, b = getattr(fast.response, name), getattr(slow.response, name)
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max(), err_msg=name)
         seen["reduced"] += int(np.any((slow.force_scale > 0) & (slow.force_scale < 1)))
         seen["damped"] += int(np.any(slow.alpha > 0))
         seen["zero"] += int(np.any(slow.force_scale == 0))

@@ -92,7 +92,9 @@ def test_energy_bounded_command_spends_at_most_the_budget():
     assert tau == pytest.approx(s * 0.3)
 
     def predicted(tau_nm):  # the energy left after the step as the controller predicts it
-        return budget - DT_S * tau_nm * (pc.response.rest_velocity()[0] + 0.5 * pc.kappa[0] * tau_nm)
+        theta, phi = pc.response.theta[0], pc.response.phi[0]  # v(n+1) = theta . phi, phi[2] = tau(n)
+        rest = theta @ phi - theta[2] * phi[2]
+        return budget - DT_S * tau_nm * (rest + 0.5 * pc.kappa[0] * tau_nm)
 
     assert predicted(tau) >= -1e-15  # the chosen factor keeps the prediction >= 0 ...
     assert predicted((s + 1 / 32) * 0.3) < 0.0  # ... and is the largest on the grid that does
