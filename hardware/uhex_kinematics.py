@@ -91,6 +91,38 @@ def _closure_newton(k, phi, psi, q1, q2, rtol):
     return False, phi, psi, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
 
 
+
+@numba.njit("i8(f8[:, :], f8[:, :, :, :], f8[:, :], f8[:, :], f8[:], f8[:], i8[:, :], f8[:, :], f8[:, :], f8[:])", cache=True)
+def _solve_fingers(consts, grid, lo, span, crank0, q14, driven, last, jac, theta):
+    """Every finger's closure at the joints ``q14`` (14,), as ``FingerLinkage._solve2`` does
+    finger by finger: the last solution if its joints did not move, Newton from it if they
+    moved < 0.02 rad, else from the nearest ``grid`` node. ``last`` (5, 7) keeps per finger
+    (q1, q2, phi, psi, j1, j2, valid) between calls; fills the (5, 14) ``jac`` (its two driven
+    entries ``j = -(first row of -F_x^-1 F_q)``) and the angles ``theta = -(phi - crank0)``.
+    Returns the first finger whose closure fails, or -1."""
+    n = grid.shape[1] - 1
+    for i in range(consts.shape[0]):
+        q1, q2 = q14[driven[i, 0]], q14[driven[i, 1]]
+        row = last[i]
+        if not (row[6] == 1.0 and row[0] == q1 and row[1] == q2):
+            ok = False
+            if row[6] == 1.0 and abs(row[0] - q1) < 0.02 and abs(row[1] - q2) < 0.02:
+                ok, phi, psi, a, b, c, d, f0, f1, f2 = _closure_newton(consts[i], row[2], row[3], q1, q2, 1e-13)
+            if not ok:
+                gi = int(round(min(max((q1 - lo[i, 0]) / span[i, 0], 0.0), 1.0) * n))
+                gk = int(round(min(max((q2 - lo[i, 1]) / span[i, 1], 0.0), 1.0) * n))
+                ok, phi, psi, a, b, c, d, f0, f1, f2 = _closure_newton(consts[i], grid[i, gi, gk, 0], grid[i, gi, gk, 1],
+                                                                       q1, q2, 1e-13)
+                if not ok:
+                    row[6] = 0.0
+                    return i
+            det = a * d - b * c
+            row[0], row[1], row[2], row[3], row[6] = q1, q2, phi, psi, 1.0
+            row[4], row[5] = (d * f0 - b * f1) / det, (d * 0.0 - b * f2) / det
+        jac[i, driven[i, 0]], jac[i, driven[i, 1]] = row[4], row[5]
+        theta[i] = -(row[2] - crank0[i])
+    return -1
+
 @dataclass(frozen=True)
 class LinkagePose:
     """Solved linkage: angles [rad] and points [m] (each (2,)) in the finger-plane frame."""
@@ -287,10 +319,16 @@ class UHexKinematics:
         self.fingers = [FingerLinkage(self.config.fingers[f]) for f in uhex.FINGERS]
         self.joint_slices: dict[str, slice] = dict(uhex.FINGER_SLICES)
         self.actuator_limit_nm = np.array(self.config.actuator_limit_nm, dtype=float)
-        self._memo: tuple | None = None  # (q14 bytes, per-finger j, (5, 14) J) of the last pose
+        self._memo: tuple | None = None  # (q14 bytes, per-finger j, (5, 14) J, (5,) theta) of the last pose
         #: per finger, the indices in the 14-vector of its two driven joints
-        self._driven14 = [(s.start + fl.driven_index[0], s.start + fl.driven_index[1])
-                          for fl, s in zip(self.fingers, (self.joint_slices[f] for f in uhex.FINGERS))]
+        self._driven14 = np.array([(s.start + fl.driven_index[0], s.start + fl.driven_index[1])
+                                   for fl, s in zip(self.fingers, (self.joint_slices[f] for f in uhex.FINGERS))])
+        fl = self.fingers  # the fingers' constants, grids and ranges for ``_solve_fingers``
+        self._consts = np.array([f._consts_a for f in fl])
+        self._grids = np.array([f._grid for f in fl])
+        self._lo, self._span = np.array([f._lo for f in fl]), np.array([f._hi - f._lo for f in fl])
+        self._crank0 = np.array([f.crank0_rad for f in fl])
+        self._last = np.zeros((uhex.N_ACTUATORS, 7))  # no solution yet
 
     def _q14(self, q14_rad) -> np.ndarray:
         q = np.asarray(q14_rad, dtype=float).reshape(-1)
@@ -298,34 +336,36 @@ class UHexKinematics:
             raise KinematicsError(f"expected {uhex.N_JOINTS} joint angles (uhex.JOINT_NAMES), got {q.size}")
         return q
 
-    def torque_jacobians(self, q14_rad) -> list[np.ndarray]:
-        """Per finger (``uhex.FINGERS`` order) j (n_joints,): tau_joints = j * tau_actuator.
-        The result of the last ``q14_rad`` is kept: asking again at the same pose (a 1 kHz loop
-        between two samples, or a read and a step of the simulator) costs a comparison. The j
-        are read-only rows of the (5, 14) J."""
+    def _pose(self, q14_rad) -> tuple:
+        """(key, per-finger j, J, theta) at ``q14_rad``, kept for the last pose: asking again at
+        the same pose (a 1 kHz loop between two samples, or a read and a step of the simulator)
+        costs a comparison. Every finger is solved in one compiled call (``_solve_fingers``)."""
         q = self._q14(q14_rad)
         key = q.tobytes()
         if self._memo is not None and self._memo[0] == key:
-            return list(self._memo[1])
-        ql = q.tolist()
-        jac = np.zeros((uhex.N_ACTUATORS, uhex.N_JOINTS))
-        for i, (fl, (a, b)) in enumerate(zip(self.fingers, self._driven14)):
-            jac[i, a], jac[i, b] = fl._dtheta_dq(ql[a], ql[b])
-        jac.flags.writeable = False  # shared by the callers at this pose
-        jacs = [jac[i, self.joint_slices[f]] for i, f in enumerate(uhex.FINGERS)]
-        self._memo = (key, jacs, jac)
-        return list(jacs)
+            return self._memo
+        jac, theta = np.zeros((uhex.N_ACTUATORS, uhex.N_JOINTS)), np.empty(uhex.N_ACTUATORS)
+        failed = _solve_fingers(self._consts, self._grids, self._lo, self._span, self._crank0, q, self._driven14,
+                                self._last, jac, theta)
+        if failed >= 0:
+            a, b = self._driven14[failed]
+            raise self.fingers[failed]._fail(float(q[a]), float(q[b]), "outside the validated range or singular")
+        jac.flags.writeable = theta.flags.writeable = False  # shared by the callers at this pose
+        self._memo = (key, [jac[i, self.joint_slices[f]] for i, f in enumerate(uhex.FINGERS)], jac, theta)
+        return self._memo
+
+    def torque_jacobians(self, q14_rad) -> list[np.ndarray]:
+        """Per finger (``uhex.FINGERS`` order) j (n_joints,): tau_joints = j * tau_actuator (read-only
+        rows of the (5, 14) J; kept for the last pose, ``_pose``)."""
+        return list(self._pose(q14_rad)[1])
 
     def actuator_jacobian(self, q14_rad) -> np.ndarray:
-        """(5, 14) J with theta_dot = J q_dot and tau_joints (14,) = J^T tau_actuator (5,)
-        (read-only; kept with ``torque_jacobians``)."""
-        self.torque_jacobians(q14_rad)
-        return self._memo[2]
+        """(5, 14) J with theta_dot = J q_dot and tau_joints (14,) = J^T tau_actuator (5,) (read-only)."""
+        return self._pose(q14_rad)[2]
 
     def actuator_angles(self, q14_rad) -> np.ndarray:
         """(5,) actuator angles theta [rad] at the operator's joints q14 [rad]."""
-        q = self._q14(q14_rad).tolist()
-        return np.array([-(fl._solve2(q[a], q[b])[0] - fl.crank0_rad) for fl, (a, b) in zip(self.fingers, self._driven14)])
+        return self._pose(q14_rad)[3].copy()
 
     def joint_torques(self, q14_rad, tau_actuator_nm) -> np.ndarray:
         """(14,) joint torques [N m] produced by the 5 actuator torques [N m]."""

@@ -96,6 +96,13 @@ class ReferenceKinematics(UHexKinematics):
         self._memo = (key, jacs, jac)
         return list(jacs)
 
+    def actuator_jacobian(self, q14_rad) -> np.ndarray:
+        self.torque_jacobians(q14_rad)
+        return self._memo[2]
+
+    def joint_torques(self, q14_rad, tau_actuator_nm) -> np.ndarray:
+        return self.actuator_jacobian(q14_rad).T @ np.asarray(tau_actuator_nm, dtype=float).reshape(5)
+
     def actuator_angles(self, q14_rad) -> np.ndarray:
         q = self._q14(q14_rad)
         return np.array([fl.actuator_angle(q[self.joint_slices[f]]) for f, fl in zip(uhex.FINGERS, self.fingers)])
