@@ -188,6 +188,8 @@ class SimHand(HandDriver, SimulatedDevice):
         return self.data.warning.number.copy()
 
     def _check_warnings(self) -> None:
+        if self.data.warning.number.tobytes() == self._warning_counts.tobytes():  # (the usual case, cheaply)
+            return
         now = self._warnings_now()
         new = now - self._warning_counts
         if new.any():

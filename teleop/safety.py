@@ -145,6 +145,7 @@ class HandGuard:
         self._last_s: float | None = None
         self._clip, self._slew = _Edge("hand", "position_limit"), _Edge("hand", "velocity_limit")
         self._over = np.zeros(n, dtype=int)
+        self._limits = np.array([self.speed, self.current, self.torque])  # (3, n) for ``check``
 
     def target(self, requested_rad, measured_rad, stamp_s: float) -> tuple[np.ndarray, list[dict]]:
         """The target to write (9,) and the events: the request clipped and slewed, or the
@@ -170,9 +171,10 @@ class HandGuard:
     def check(self, velocity_rad_s, current_a, torque_nm, stamp_s: float) -> list[dict]:
         """A speed, current or torque over its limit (or not finite) for ``fault_cycles``
         cycles latches the e-stop."""
-        v, i, t = (np.asarray(x, dtype=float) for x in (velocity_rad_s, current_a, torque_nm))
-        over = ~((np.abs(v) <= self.speed) & (np.abs(i) <= self.current) & (np.abs(t) <= self.torque))
-        self._over = np.where(over, self._over + 1, 0)
+        within = (np.abs((velocity_rad_s, current_a, torque_nm)) <= self._limits).all(axis=0)  # (NaN: not within)
+        if within.all() and not self._over.any():  # the usual case, in a few numpy calls
+            return []
+        self._over = np.where(within, 0, self._over + 1)
         if np.any(self._over >= self.limits.fault_cycles):
             axes = np.flatnonzero(self._over >= self.limits.fault_cycles).tolist()
             event = self.estop.trigger(stamp_s, "hand", f"speed/current/torque over the limit on channels {axes}")
