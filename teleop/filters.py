@@ -66,10 +66,10 @@ class _Stage:
     def reset(self, x0=None) -> None:
         self.state = None if x0 is None else np.array(x0, dtype=float)
 
-    def step(self, x, dt_s: float) -> np.ndarray:
+    def step(self, x, dt_s: float, copy: bool = True) -> np.ndarray:
         x = np.asarray(x, dtype=float)
         self.state = x.copy() if self.state is None else self._advance(self.state, x, _check_dt(dt_s))
-        return self.state.copy()
+        return self.state.copy() if copy else self.state  # (the state is a new array each step)
 
     def _advance(self, y: np.ndarray, x: np.ndarray, dt_s: float) -> np.ndarray:
         raise NotImplementedError
@@ -123,5 +123,5 @@ class TargetFilter:
         """Filtered value of ``x`` (shape kept) after a step of ``dt_s`` seconds."""
         y = np.asarray(x, dtype=float)
         for stage in self._stages:
-            y = stage.step(y, dt_s)
+            y = stage.step(y, dt_s, copy=False)
         return y.copy()
