@@ -1,7 +1,7 @@
 """Recorder throughput: how fast bus messages become MCAP, and whether real-time Zenoh
 traffic at (multiples of) the session rates is recorded without drops.
 
-Usage: ``.venv/bin/python benchmarks/recorder_throughput.py [--seconds S]``
+Usage: ``.venv/bin/python benchmarks/recorder_throughput.py [--seconds S] [--cpu-only]``
 
 1. Burst (LocalBus): the session mix of topics, published back to back; reports the
    callback rate (what the bus side sustains) and the end-to-end rate until every message
@@ -9,20 +9,35 @@ Usage: ``.venv/bin/python benchmarks/recorder_throughput.py [--seconds S]``
 2. Real time (two ZenohBus sessions on loopback, one process): the session traffic at 1x,
    4x and 8x its rates (1x = 1,710 messages/s); reports received/published and drops.
 3. The same with the recorder in its own process (``exograsp record``), as deployed.
+4. CPU per message (``--cpu-only`` runs only this): ``exograsp record`` in its own process fed
+   the mix of a 1 kHz session (``SESSION_1KHZ_MIX``: the two command topics at 1 kHz, the
+   other topics at their rates, ~3,100 messages/s) from this process; the recorder's
+   utime + stime (``/proc/<pid>/stat``, per thread from ``/proc/<pid>/task``) over the
+   traffic, as a share of one core and as CPU µs per message (idle share measured first).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import socket
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 from hardware.clock import SimClock, WallClock
+from recordings.mcap_writer import RECORDER_STATS_METADATA
+from recordings.reader import Recording
 from recordings.recorder import Recorder, RecorderConfig
 from recordings.traffic import SessionTraffic, run_traffic
-from teleop.bus import BusConfig, LocalBus, ZenohBus
+from teleop.bus import BusConfig, LocalBus, ZenohBus, topics
+
+#: Topic -> rate [Hz] of a ``--rate-hz 1000`` session: the commands at the loop rate.
+SESSION_1KHZ_MIX = {k: (1000.0 if k in (topics.HAND_COMMANDS, topics.EXO_MOTOR_COMMANDS) else s.rate_hz)
+                    for k, s in topics.TOPICS.items() if s.rate_hz > 0}
 
 
 class _Capture:
@@ -108,12 +123,6 @@ def realtime(tmp: Path, seconds: float) -> None:
 
 def realtime_process(tmp: Path, seconds: float) -> None:
     """The deployment shape: ``exograsp record`` in its own process, traffic from this one."""
-    import signal
-    import subprocess
-    import sys
-
-    from recordings.reader import Recording
-
     print(f"real time over Zenoh, recorder in its own process ('exograsp record'), {seconds:.0f} s per rate:")
     print(f"  {'rate':<6}{'published':>10}{'in file':>10}{'lost':>7}{'msg/s':>8}")
     exe = Path(sys.executable).parent / "exograsp"
@@ -140,11 +149,88 @@ def realtime_process(tmp: Path, seconds: float) -> None:
             print(f"      missing per topic: {short}")
 
 
+def _cpu_s(pid: int) -> tuple[float, dict[str, float]]:
+    """utime + stime of process ``pid`` [s], and per thread name (summed over same names)."""
+    tick = os.sysconf("SC_CLK_TCK")
+
+    def read(path: str) -> tuple[str, float]:
+        text = Path(path).read_text()
+        rest = text[text.rindex(")") + 2:].split()
+        return text[text.index("(") + 1:text.rindex(")")], (int(rest[11]) + int(rest[12])) / tick
+
+    threads: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name, cpu = read(str(task / "stat"))
+        except OSError:  # a thread that just ended
+            continue
+        threads[name] = threads.get(name, 0.0) + cpu
+    return read(f"/proc/{pid}/stat")[1], threads
+
+
+def cpu_per_message(tmp: Path, seconds: float, compression: str = "zstd") -> dict:
+    """Recorder process CPU over ``seconds`` of the 1 kHz session mix: share of a core, µs/message."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    exe = Path(sys.executable).parent / "exograsp"
+    proc = subprocess.Popen([str(exe), "record", "--out", str(tmp), "--listen", endpoint, "--session-id", "cpu",
+                             "--compression", compression], stdout=subprocess.PIPE, text=True)
+    proc.stdout.readline()
+    cap = _Capture()
+    gen = SessionTraffic(cap, SimClock())
+    for _ in range(200):  # 1 s of each topic's messages
+        gen.step()
+    cache = {k: [p for key, p in cap.items if key == k] for k in SESSION_1KHZ_MIX}
+    every = {k: max(1, round(1000.0 / hz)) for k, hz in SESSION_1KHZ_MIX.items()}
+    clock = WallClock()
+    with ZenohBus(BusConfig(connect=(endpoint,))) as bus:
+        pubs = {k: bus.publisher(k) for k in SESSION_1KHZ_MIX}
+        time.sleep(1.0)  # links up
+        idle0, t_idle = _cpu_s(proc.pid)[0], time.monotonic()
+        time.sleep(2.0)
+        idle_share = (_cpu_s(proc.pid)[0] - idle0) / (time.monotonic() - t_idle)
+        cpu0, threads0 = _cpu_s(proc.pid)
+        t0, sent = clock.now_s(), 0
+        for i in range(int(seconds * 1000)):
+            for k, pub in pubs.items():
+                if i % every[k] == 0:
+                    pub.put(cache[k][(i // every[k]) % len(cache[k])])
+                    sent += 1
+            clock.sleep_until_s(t0 + (i + 1) * 1e-3)
+        elapsed = clock.now_s() - t0
+        cpu1, threads1 = _cpu_s(proc.pid)
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=60)
+    with Recording(tmp / "cpu.mcap") as rec:
+        in_file = sum(rec.message_counts.values())
+        books = rec.metadata_values(RECORDER_STATS_METADATA)
+    dropped = sum(c["dropped"] for k, c in books.items() if isinstance(c, dict))
+    share = (cpu1 - cpu0) / elapsed
+    out = {"compression": compression, "msg_s": sent / elapsed, "sent": sent, "in_file": in_file,
+           "core_share": share, "idle_core_share": idle_share, "cpu_us_per_msg": (cpu1 - cpu0) / sent * 1e6,
+           "threads": {k: (v - threads0.get(k, 0.0)) / elapsed for k, v in threads1.items()},
+           "load_1min": os.getloadavg()[0]}
+    print(f"recorder process CPU, {seconds:.0f} s of the 1 kHz session mix ({out['msg_s']:.0f} msg/s, {compression}, "
+          f"load {out['load_1min']:.1f}): {100 * share:.1f} % of a core (idle {100 * idle_share:.1f} %), "
+          f"{out['cpu_us_per_msg']:.1f} µs/message; {sent - in_file} of {sent} not in the file ({dropped} dropped "
+          "by the recorder, the rest lost on the bus)")
+    print("  threads: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in sorted(out["threads"].items(),
+                                                                         key=lambda kv: -kv[1]) if v > 0.001))
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=5.0, help="traffic duration per run (default 5)")
+    parser.add_argument("--cpu-only", action="store_true", help="only the recorder process's CPU per message")
+    parser.add_argument("--compression", default="zstd", help="for the CPU run (zstd, lz4, none)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
+        cpu_per_message(Path(tmp), max(args.seconds, 10.0), args.compression)
+        if args.cpu_only:
+            return
         burst(Path(tmp), 2 * args.seconds)
         realtime(Path(tmp), args.seconds)
         realtime_process(Path(tmp), args.seconds)

@@ -9,13 +9,16 @@ recovers them). Outputs are never overwritten unless ``force``.
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
+import struct
 from pathlib import Path
 from typing import Mapping
 
 from recordings.errors import OutputExistsError, RecordingError
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 log = logging.getLogger(__name__)
@@ -29,6 +32,26 @@ RECORDER_STATS_METADATA = "exograsp.recorder_stats"
 GAPS_METADATA = "exograsp.gaps"
 URDF_ATTACHMENT = "hand.urdf"
 COMPRESSIONS = ("zstd", "lz4", "none")
+#: A Message record's head: opcode 0x05, record length, channel id, sequence, log and publish time.
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_OPCODE, _MESSAGE_FIXED_BYTES = 0x05, 22
+
+
+def _fast_parts(writer: Writer):
+    """``(chunk builder, statistics, maybe-close-chunk)`` of ``mcap.writer.Writer`` when its
+    internals are the ones ``SessionWriter.write`` appends to (mcap 1.x: checked here, and
+    the file's bytes against ``add_message``'s in tests/test_recorder.py), else None."""
+    chunk = getattr(writer, "_Writer__chunk_builder", None)
+    stats = getattr(writer, "_Writer__statistics", None)
+    maybe_close = getattr(writer, "_Writer__maybe_finalize_chunk", None)
+    needed = ("num_messages", "message_start_time", "message_end_time", "message_indices", "record_writer")
+    if chunk is None or stats is None or maybe_close is None or not all(hasattr(chunk, a) for a in needed):
+        return None
+    if not isinstance(getattr(chunk.record_writer, "_buffer", None), io.BytesIO) or not all(
+            hasattr(stats, a) for a in ("message_count", "message_start_time", "message_end_time",
+                                        "channel_message_counts")):
+        return None
+    return chunk, stats, maybe_close
 
 
 def ensure_new_output(path: Path, force: bool) -> Path:
@@ -59,7 +82,9 @@ class SessionWriter:
     """Writes a ``ros2``-profile MCAP file.
 
     ``compression`` in ``COMPRESSIONS``; ``chunk_size_bytes`` bounds the uncompressed chunk
-    size (a chunk also closes at every ``flush()``).
+    size (a chunk also closes at every ``flush()``). ``fast``: ``write`` appends each Message
+    record to mcap's open chunk itself (one ``struct.pack``, 4x less Python than
+    ``Writer.add_message``; the same bytes), where mcap's internals allow.
     """
 
     def __init__(
@@ -70,6 +95,7 @@ class SessionWriter:
         chunk_size_bytes: int = 256 * 1024,
         force: bool = False,
         library: str = "exograsp",
+        fast: bool = True,
     ) -> None:
         if compression not in COMPRESSIONS:
             raise RecordingError(f"unknown compression {compression!r}; valid: {', '.join(COMPRESSIONS)}")
@@ -84,6 +110,7 @@ class SessionWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._closed = False
+        self._fast = _fast_parts(self._writer) if fast else None
 
     def schema_id(self, msg_type: str, msgdef: str) -> int:
         """Register (once) the ``ros2msg`` schema ``msgdef`` for ``msg_type``."""
@@ -107,6 +134,30 @@ class SessionWriter:
 
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int, sequence: int = 0) -> None:
         """Append one message (``data`` unchanged) on an already registered channel."""
+        if self._fast is not None:
+            chunk, stats, maybe_close = self._fast
+            channel, buf = self._channels[topic], chunk.record_writer._buffer
+            offset = buf.tell()
+            buf.write(_MESSAGE_HEAD.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED_BYTES + len(data), channel, sequence,
+                                         log_time_ns, publish_time_ns))
+            buf.write(data)
+            if chunk.num_messages == 0 or log_time_ns < chunk.message_start_time:
+                chunk.message_start_time = log_time_ns
+            if log_time_ns > chunk.message_end_time:
+                chunk.message_end_time = log_time_ns
+            index = chunk.message_indices.get(channel)
+            if index is None:
+                index = chunk.message_indices[channel] = MessageIndex(channel_id=channel, records=[])
+            index.records.append((log_time_ns, offset))
+            chunk.num_messages += 1
+            if stats.message_count == 0 or log_time_ns < stats.message_start_time:
+                stats.message_start_time = log_time_ns
+            if log_time_ns > stats.message_end_time:
+                stats.message_end_time = log_time_ns
+            stats.channel_message_counts[channel] += 1
+            stats.message_count += 1
+            maybe_close()
+            return
         self._writer.add_message(
             channel_id=self._channels[topic],
             log_time=int(log_time_ns),

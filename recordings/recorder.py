@@ -1,7 +1,8 @@
 """The recorder: every message under ``exograsp/**`` on a bus, bytes unchanged, into MCAP.
 
-The bus callback only stamps the receive time and queues ``(key, payload, t_ns)``; a writer
-thread validates, writes and flushes. ``log_time`` = receive time on the injected clock;
+The bus callback (on Zenoh's network thread: ``subscribe(..., direct=True)``) only stamps the
+receive time and appends ``(key, payload, t_ns)`` to a bounded deque; a writer thread takes it
+in batches every ``POLL_S``, validates, writes and flushes. No lock, no thread wake-up per message. ``log_time`` = receive time on the injected clock;
 ``publish_time`` = the sender's ``header.stamp`` for messages that start with a
 ``std_msgs/Header`` (read straight from the CDR bytes), else the receive time.
 Crash safety: the writer closes a chunk at least every ``flush_period_s``, so ``kill -9``
@@ -12,12 +13,11 @@ Works the same on ``ZenohBus`` (real time) and ``LocalBus`` (lockstep).
 from __future__ import annotations
 
 import logging
-import queue
 import struct
 import threading
 import time
 import uuid
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field, fields
 from datetime import datetime, timezone
 from importlib import metadata as importlib_metadata
@@ -32,13 +32,21 @@ from teleop.bus import codec, topics
 
 log = logging.getLogger(__name__)
 
-_STOP = object()
 _CDR_LE = b"\x00\x01"
 _CDR_BE = b"\x00\x00"
 
 
 #: Shortest silence of a periodic topic counted as a gap [s] (see ``Recorder._gap_ns``).
 GAP_MIN_S = 0.1
+#: The writer thread takes the queue this often [s], at most ``BATCH`` messages between two
+#: looks at the clock (for the flush period).
+POLL_S = 0.01
+BATCH = 1024
+#: On Zenoh, samples wait in its FIFO channel (at most ``FIFO_CAPACITY``) until the intake
+#: thread takes them, every ``INTAKE_S`` [s], ``TAKE`` at a time.
+INTAKE_S = 0.002
+FIFO_CAPACITY = 65_536
+TAKE = 64
 
 
 @dataclass(frozen=True)
@@ -97,6 +105,49 @@ class TopicCounts:
     written: int = 0
     dropped: int = 0
     rejected: int = 0
+
+
+class _Topic:
+    """What the recorder keeps of one topic: its counters (``seen``: taken from the queue by
+    the writer), its type (None: unknown, rejected), its gap threshold [ns] and newest receive
+    time [ns], and what validation remembers of its layout (``check_payload``)."""
+
+    __slots__ = ("msg_type", "gap_ns", "seen", "written", "dropped", "rejected", "registered", "has_header",
+                 "last_ns", "layout")
+
+    def __init__(self, msg_type: str | None, gap_ns: int) -> None:
+        self.msg_type, self.gap_ns = msg_type, gap_ns
+        self.seen = self.written = self.dropped = self.rejected = 0
+        self.registered = self.has_header = False
+        self.last_ns: int | None = None
+        self.layout: tuple[int, bytes] | None = None
+
+    def counts(self) -> TopicCounts:
+        return TopicCounts(self.seen + self.dropped, self.written, self.dropped, self.rejected)
+
+
+def check_payload(topic: _Topic, data: bytes) -> None:
+    """``CodecError`` (or the deserialiser's error) unless ``data`` is exactly one ``topic.msg_type``.
+
+    Little-endian JointStates: ``codec.joint_state_layout`` (the layout checked once per size,
+    then its bytes and counts compared). Little-endian PoseStampeds: fully decoded once; a
+    later payload of the same size and the same bytes from the frame id's length to its end
+    has the same layout (only the stamp and the float64 fields differ, and any bytes are a
+    float64), so it is as valid. Everything else: ``codec.decode``."""
+    msg_type = topic.msg_type
+    if data[:2] == _CDR_LE:
+        if msg_type == codec.JOINT_STATE:
+            codec.joint_state_layout(data)
+            return
+        if msg_type == codec.POSE_STAMPED:
+            kept = topic.layout
+            if kept is not None and len(data) == kept[0] and data[12:12 + len(kept[1])] == kept[1]:
+                return
+            codec.decode(msg_type, data)
+            (frame_size,) = struct.unpack_from("<I", data, 12)
+            topic.layout = (len(data), data[12:16 + frame_size])
+            return
+    codec.decode(msg_type, data)
 
 
 def new_session_id(now: datetime | None = None) -> str:
@@ -184,16 +235,17 @@ class Recorder:
             path, compression=self.config.compression, chunk_size_bytes=self.config.chunk_size_bytes, force=force
         )
         self.path = self._writer.path
-        self.counts: dict[str, TopicCounts] = {}
+        self._topics: dict[str, _Topic] = {}
         self._lock = threading.Lock()
-        self._queue: queue.Queue = queue.Queue(maxsize=self.config.queue_size)
+        #: (key, payload, receive time [ns]); deque append/popleft are atomic: no lock per message
+        self._queue: deque[tuple[str, bytes, int]] = deque()
+        self._capacity = self.config.queue_size
+        self._stop, self._stop_intake = threading.Event(), threading.Event()
         self._accepting = True
         self._closed = False
         self._error: BaseException | None = None
         self._warned: Counter = Counter()
-        self._header_types: dict[str, bool] = {}
-        #: topic -> receive time of its newest message [ns]; topic -> [[from_ns, to_ns], ...]
-        self._last_ns: dict[str, int] = {}
+        #: topic -> [[from_ns, to_ns], ...]
         self.gaps: dict[str, list[list[int]]] = {}
 
         t0_ns = self._now_ns()
@@ -214,12 +266,19 @@ class Recorder:
             self._writer.flush()
             self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
             self._thread.start()
-            self._subscription = bus.subscribe(self.config.key_expr, self._on_message)
+            if hasattr(bus, "fifo"):  # Zenoh: samples wait in Zenoh's channel; a thread takes them
+                self._fifo = self._subscription = bus.fifo(self.config.key_expr, FIFO_CAPACITY)
+                self._intake = threading.Thread(target=self._run_intake, name="recorder-intake", daemon=True)
+                self._intake.start()
+            else:  # LocalBus: delivered inside the put, stamped there
+                self._subscription = bus.subscribe(self.config.key_expr, self._on_message)
             log.info("recording %s to %s with %s", self.config.key_expr, self.path, self.config)
         except BaseException:
-            if hasattr(self, "_thread"):
-                self._queue.put(_STOP)
-                self._thread.join()
+            self._stop.set()
+            self._stop_intake.set()
+            for thread in (getattr(self, "_thread", None), getattr(self, "_intake", None)):
+                if thread is not None:
+                    thread.join()
             self._writer.close()  # a valid (empty) file rather than a truncated one
             raise
 
@@ -228,35 +287,60 @@ class Recorder:
         return max(0, int(round(self.clock.now_s() * 1e9)))
 
     def _on_message(self, key: str, payload: bytes) -> None:
+        """Inside a LocalBus put: stamp and queue, nothing else; a full queue drops the message
+        and counts it."""
         if not self._accepting:
             return
-        t_ns = self._now_ns()
-        with self._lock:
-            counts = self.counts.get(key)
-            if counts is None:
-                counts = self.counts[key] = TopicCounts()
-            counts.received += 1
-        try:
-            self._queue.put_nowait((str(key), bytes(payload), t_ns))
-        except queue.Full:
+        if len(self._queue) < self._capacity:
+            self._queue.append((key, payload, self._now_ns()))
+        else:
+            topic = self._topic(key)
             with self._lock:
-                counts.dropped += 1
+                topic.dropped += 1
+
+    def _run_intake(self) -> None:
+        """Every ``INTAKE_S``: move what waits in Zenoh's channel to the queue, each take of up
+        to ``TAKE`` samples stamped with the clock when taken (the receive time, up to
+        ``INTAKE_S`` late); a full queue drops and counts. Kept apart from the writer, so a
+        stalled disk drops messages here instead of holding up Zenoh's network thread."""
+        take, queue, capacity = self._fifo.take, self._queue, self._capacity
+        try:
+            while True:
+                stopping = self._stop_intake.wait(INTAKE_S)
+                while got := take(TAKE):
+                    t_ns = self._now_ns()
+                    room = capacity - len(queue)
+                    queue.extend([(key, payload, t_ns) for key, payload in got[:room]])
+                    for key, _ in got[max(room, 0):]:
+                        self._topic(key).dropped += 1
+                if stopping:
+                    break
+        except BaseException as exc:
+            log.exception("recorder intake thread failed")
+            self._error = exc
+
+    def _topic(self, key: str) -> _Topic:
+        with self._lock:
+            topic = self._topics.get(key)
+            if topic is None:
+                topic = self._topics[key] = _Topic(self._types.get(key), self._gap_ns(key))
+            return topic
 
     # -- writer thread -----------------------------------------------------------------
     def _run(self) -> None:
+        """Every ``POLL_S``: write what is queued, in batches of ``BATCH``; close a chunk every
+        ``flush_period_s``; on stop, write everything left."""
         period_s = self.config.flush_period_s
         next_flush = time.monotonic() + period_s
         try:
             while True:
-                timeout = max(0.0, next_flush - time.monotonic())
-                try:
-                    item = self._queue.get(timeout=timeout)
-                except queue.Empty:
-                    item = None
-                if item is _STOP:
+                stopping = self._stop.wait(max(0.0, min(POLL_S, next_flush - time.monotonic())))
+                while self._drain(BATCH) == BATCH or (stopping and self._queue):
+                    if time.monotonic() >= next_flush:
+                        self._writer.flush(self.config.fsync)
+                        next_flush = time.monotonic() + period_s
+                if stopping:
                     break
-                if item is not None:
-                    self._write(*item)
                 if time.monotonic() >= next_flush:
                     self._writer.flush(self.config.fsync)
                     next_flush = time.monotonic() + period_s
@@ -264,43 +348,55 @@ class Recorder:
             log.exception("recorder writer thread failed")
             self._error = exc
 
-    def _reject(self, key: str, why: str) -> None:
-        with self._lock:
-            self.counts[key].rejected += 1
+    def _reject(self, key: str, topic: _Topic, why: str) -> None:
+        topic.rejected += 1
         if self._warned[(key, why[:40])] < 3:
             self._warned[(key, why[:40])] += 1
             log.warning("recorder: rejected a message on %s: %s", key, why)
 
-    def _write(self, key: str, payload: bytes, t_ns: int) -> None:
-        msg_type = self._types.get(key)
-        if msg_type is None:
-            self._reject(key, "unknown topic (not in teleop.bus.topics.TOPICS nor RecorderConfig.extra_topics)")
-            return
-        if self.config.validate:
+    def _drain(self, limit: int) -> int:
+        """Write up to ``limit`` queued messages; returns how many were taken."""
+        popleft, topics_get, writer = self._queue.popleft, self._topics.get, self._writer
+        validate = self.config.validate
+        n = 0
+        while n < limit:
             try:
-                if msg_type == self._codec.JOINT_STATE:  # the 1 kHz topics: read in place
-                    self._codec.decode_joint_state(payload)
-                else:
-                    self._codec.decode(msg_type, payload)
-            except Exception as exc:  # CodecError, or anything the deserialiser raises
-                self._reject(key, f"malformed {msg_type} payload ({exc})")
-                return
-        if not self._writer.has_channel(key):
-            msgdef = self._codec.msgdef_text(msg_type)
-            self._header_types[key] = _has_header(msgdef)
-            spec = self._specs.get(key)
-            meta = {"msg_type": msg_type}
-            if spec is not None:
-                meta.update(rate_hz=str(spec.rate_hz), description=str(spec.description))
-            self._writer.channel_id(key, msg_type, msgdef, meta)
-        stamp_ns = header_stamp_ns(payload) if self._header_types[key] else None
-        self._writer.write(key, payload, t_ns, t_ns if stamp_ns is None else stamp_ns)
-        last = self._last_ns.get(key)
-        if last is not None and t_ns - last > self._gap_ns(key):
-            self.gaps.setdefault(key, []).append([last, t_ns])  # e.g. a node killed and restarted
-        self._last_ns[key] = t_ns
-        with self._lock:
-            self.counts[key].written += 1
+                key, payload, t_ns = popleft()
+            except IndexError:
+                break
+            n += 1
+            topic = topics_get(key) or self._topic(key)
+            topic.seen += 1
+            if topic.msg_type is None:
+                self._reject(key, topic, "unknown topic (not in teleop.bus.topics.TOPICS nor "
+                                         "RecorderConfig.extra_topics)")
+                continue
+            if validate:
+                try:
+                    check_payload(topic, payload)
+                except Exception as exc:  # CodecError, or anything the deserialiser raises
+                    self._reject(key, topic, f"malformed {topic.msg_type} payload ({exc})")
+                    continue
+            if not topic.registered:
+                self._register(key, topic)
+            stamp_ns = header_stamp_ns(payload) if topic.has_header else None
+            writer.write(key, payload, t_ns, t_ns if stamp_ns is None else stamp_ns)
+            last = topic.last_ns
+            if last is not None and t_ns - last > topic.gap_ns:
+                self.gaps.setdefault(key, []).append([last, t_ns])  # e.g. a node killed and restarted
+            topic.last_ns = t_ns
+            topic.written += 1
+        return n
+
+    def _register(self, key: str, topic: _Topic) -> None:
+        msgdef = self._codec.msgdef_text(topic.msg_type)
+        topic.has_header = _has_header(msgdef)
+        spec = self._specs.get(key)
+        meta = {"msg_type": topic.msg_type}
+        if spec is not None:
+            meta.update(rate_hz=str(spec.rate_hz), description=str(spec.description))
+        self._writer.channel_id(key, topic.msg_type, msgdef, meta)
+        topic.registered = True
 
     def _gap_ns(self, key: str) -> int:
         """A silence longer than this on ``key`` is a gap: 20 periods of its nominal rate, at
@@ -313,16 +409,17 @@ class Recorder:
     def open_gaps(self, now_ns: int) -> dict[str, list[list[int]]]:
         """``gaps`` plus, for each topic silent since longer than its threshold, the gap up to ``now_ns``."""
         out = {k: [list(g) for g in v] for k, v in self.gaps.items()}
-        for key, last in self._last_ns.items():
-            if now_ns - last > self._gap_ns(key):
-                out.setdefault(key, []).append([last, now_ns])
+        for key, topic in list(self._topics.items()):
+            if topic.last_ns is not None and now_ns - topic.last_ns > topic.gap_ns:
+                out.setdefault(key, []).append([topic.last_ns, now_ns])
         return out
 
     # -- lifecycle ------------------------------------------------------------------------
     def stats(self) -> dict[str, TopicCounts]:
-        """A snapshot of the per-topic counters."""
+        """The per-topic counters: a snapshot while recording (messages still queued are not
+        counted yet), exact once closed."""
         with self._lock:
-            return {k: TopicCounts(**vars(v)) for k, v in sorted(self.counts.items())}
+            return {k: t.counts() for k, t in sorted(self._topics.items())}
 
     @property
     def error(self) -> BaseException | None:
@@ -331,7 +428,7 @@ class Recorder:
 
     def pending(self) -> int:
         """Messages queued but not yet written."""
-        return self._queue.qsize()
+        return len(self._queue)
 
     def close(self) -> dict[str, TopicCounts]:
         """Stop receiving, write everything queued, store the counters, finish the file."""
@@ -339,11 +436,14 @@ class Recorder:
             return self.stats()
         self._closed = True
         self._accepting = False
+        self._stop_intake.set()
+        if hasattr(self, "_intake"):
+            self._intake.join()  # it took what was waiting in Zenoh's channel
         try:
             self._subscription.close()
         except Exception:  # the bus may already be closed
             log.debug("recorder: unsubscribe failed", exc_info=True)
-        self._queue.put(_STOP)
+        self._stop.set()
         self._thread.join()
         stats = self.stats()
         try:

@@ -328,3 +328,69 @@ def test_recorder_config_from_toml(tmp_path):
     with LocalBus() as bus, pytest.raises(RecordingError, match="unknown compression 'lzma'"):
         Recorder(bus, tmp_path / "c.mcap", {}, SimClock(), config=RecorderConfig(compression="lzma"))
     assert not (tmp_path / "c.mcap").exists()
+
+
+def test_the_fast_message_path_writes_the_bytes_mcap_writes(tmp_path):
+    from recordings.mcap_writer import SessionWriter
+
+    traffic_items = []
+
+    class Capture:
+        def publisher(self, key):
+            return type("P", (), {"put": lambda self, payload: traffic_items.append((key, payload))})()
+
+    run_traffic(SessionTraffic(Capture(), SimClock()), 0.5)
+    files = {}
+    for fast in (True, False):
+        path = tmp_path / f"{fast}.mcap"
+        with SessionWriter(path, chunk_size_bytes=4096, fast=fast) as w:
+            assert (w._fast is not None) == fast  # the fast path is taken with this mcap
+            for i, (key, payload) in enumerate(traffic_items):
+                if not w.has_channel(key):
+                    spec = topics.TOPICS[key]
+                    w.channel_id(key, spec.msg_type, codec.msgdef_text(spec.msg_type), {"msg_type": spec.msg_type})
+                w.write(key, payload, 10_000 + 7 * i - (i % 3), 5 * i)  # log times not monotonic
+                if i % 500 == 0:
+                    w.flush()
+        files[fast] = path.read_bytes()
+    assert len(traffic_items) > 400 and files[True] == files[False]
+
+
+@pytest.mark.parametrize("msg_type", [codec.JOINT_STATE, codec.POSE_STAMPED])
+def test_validation_rejects_every_mutation_the_full_decoder_rejects(msg_type):
+    """The recorder's cheap check (a layout once per size, then compared) against
+    ``codec.decode`` on mutations of valid payloads: it rejects all that decode rejects."""
+    from recordings.recorder import _Topic, check_payload
+    from teleop.errors import CodecError
+
+    good = {codec.JOINT_STATE: [codec.encode(codec.JOINT_STATE, codec.joint_state(["a", "bc"], [0.1, 0.2], [1, 2],
+                                                                                 stamp_s=1.5)),
+                                codec.encode(codec.JOINT_STATE, codec.joint_state(["ab", "c"], [0.3, 0.4], [],
+                                                                                 [5, 6], stamp_s=2.0))],
+            codec.POSE_STAMPED: [codec.encode(codec.POSE_STAMPED, codec.pose_stamped([1, 2, 3], [1, 0, 0, 0], 1.0)),
+                                 codec.encode(codec.POSE_STAMPED, codec.pose_stamped([1, 2, 3], [1, 0, 0, 0], 2.0,
+                                                                                     frame_id="wrld"))]}[msg_type]
+    rng = np.random.default_rng(7)
+    topic = _Topic(msg_type, 1)
+    checked = 0
+    for trial in range(3000):
+        base = bytearray(good[trial % 2])
+        check_payload(topic, bytes(base))  # a valid one first: its layout is kept
+        kind = trial % 4
+        if kind == 0:
+            base[rng.integers(len(base))] = rng.integers(256)
+        elif kind == 1:
+            base = base[:rng.integers(len(base))]
+        elif kind == 2:
+            base += bytes(rng.integers(0, 256, rng.integers(1, 9), dtype=np.uint8))
+        else:
+            at = rng.integers(len(base) - 4)
+            base[at:at + 4] = int(rng.integers(0, 40)).to_bytes(4, "little")
+        data = bytes(base)
+        try:
+            codec.decode(msg_type, data)
+        except CodecError:
+            with pytest.raises(Exception):
+                check_payload(topic, data)
+            checked += 1
+    assert checked > 300

@@ -260,14 +260,23 @@ def decode_joint_state(data) -> JointStateArrays:
     data = bytes(data)
     if len(data) < 4 or data[:2] != b"\x00\x01":
         return joint_state_arrays(decode(JOINT_STATE, data))
-    layout = _LAYOUTS.get(len(data))
-    if (layout is None or data[12:layout[0]] != layout[1]
-            or any(_U32.unpack_from(data, at)[0] != count for at, count, _ in layout[3])):
-        layout = _joint_state_layout(data)
+    layout = joint_state_layout(data)
     sec, nanosec = _STAMP.unpack_from(data, 4)
     values = [np.frombuffer(data, _F8, count, p).astype(np.float64) if count else np.zeros(0)
               for _, count, p in layout[3]]
     return JointStateArrays(layout[2], *values, stamp_s=sec + nanosec * 1e-9)
+
+
+def joint_state_layout(data: bytes) -> tuple:
+    """The checked layout of the little-endian JointState payload ``data`` (``bytes``) as
+    ``_joint_state_layout`` gives it, reused from ``_LAYOUTS`` when it fits; ``CodecError``
+    when ``data`` is not exactly one JointState. Validation without building arrays (the
+    recorder's check of every 1 kHz message)."""
+    layout = _LAYOUTS.get(len(data))
+    if (layout is None or data[12:layout[0]] != layout[1]
+            or any(_U32.unpack_from(data, at)[0] != count for at, count, _ in layout[3])):
+        layout = _joint_state_layout(data)
+    return layout
 
 
 def _joint_state_layout(data: bytes) -> tuple:

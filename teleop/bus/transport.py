@@ -15,7 +15,8 @@ never reaches Zenoh (or the publisher, on a ``LocalBus``): it is caught, counted
 A loop that polls instead takes a mailbox: ``bus.mailbox(key_expr, capacity)`` keeps the newest
 ``capacity`` samples (older ones are dropped) and ``drain()`` hands them over, oldest first.
 On Zenoh the samples wait in a ring buffer on the transport's side: no Python runs per
-sample, so a flood of messages costs the polling loop only what it drains.
+sample, so a flood of messages costs the polling loop only what it drains. ``ZenohBus.fifo``
+keeps every sample instead (Zenoh's FIFO channel) until ``take``n: the recorder's intake.
 
 Zenoh default (no endpoints given): peer mode, multicast scouting off, *rendezvous* on
 ``BusConfig.rendezvous`` (``tcp/127.0.0.1:7447``): the first process listens there, later
@@ -191,6 +192,25 @@ class ZenohMailbox:
         self._sub.undeclare()
 
 
+class ZenohFifo:
+    """Every sample of a subscription, oldest first, waiting in Zenoh's FIFO channel until
+    taken: no Python runs per sample on Zenoh's threads. When ``capacity`` samples wait, Zenoh's
+    network thread waits too: take them more often than that."""
+
+    def __init__(self, subscriber) -> None:
+        self._sub = subscriber
+
+    def take(self, limit: int) -> list[tuple[str, bytes]]:
+        """Up to ``limit`` waiting samples as ``(key, payload)``, oldest first (none: [])."""
+        out, try_recv = [], self._sub.try_recv
+        while len(out) < limit and (sample := try_recv()) is not None:
+            out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        return out
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
 class ZenohBus(_BusBase):
     """A Zenoh session (real time, across processes and machines)."""
 
@@ -261,6 +281,17 @@ class ZenohBus(_BusBase):
             raise BusError(f"cannot subscribe to {key_expr!r}: {exc}") from None
         self._owned.append(sub)
         return sub
+
+    def fifo(self, key_expr: str, capacity: int) -> ZenohFifo:
+        """Every sample of ``key_expr``, queued in Zenoh until ``take``n (the recorder's intake)."""
+        self._check_open()
+        _check_capacity(capacity)
+        try:
+            box = ZenohFifo(self._session.declare_subscriber(key_expr, self._zenoh.handlers.FifoChannel(capacity)))
+        except self._zenoh.ZError as exc:
+            raise BusError(f"cannot subscribe to {key_expr!r}: {exc}") from None
+        self._owned.append(box)
+        return box
 
     def mailbox(self, key_expr: str, capacity: int) -> ZenohMailbox:
         self._check_open()
