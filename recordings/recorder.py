@@ -1,19 +1,20 @@
 """The recorder: every message under ``exograsp/**`` on a bus, bytes unchanged, into MCAP.
 
-The bus callback (on Zenoh's network thread: ``subscribe(..., direct=True)``) only stamps the
-receive time and appends ``(key, payload, t_ns)`` to a bounded deque; a writer thread takes it
-in batches every ``POLL_S``, validates, writes and flushes. No lock, no thread wake-up per message. ``log_time`` = receive time on the injected clock;
+Intake: on a ``ZenohBus`` samples wait in Zenoh's FIFO channel (``bus.fifo``) and a thread
+takes them every ``INTAKE_S``, stamping the receive time; on a ``LocalBus`` the callback
+stamps inside the put. Either appends ``(key, payload, t_ns)`` to a bounded deque (full:
+dropped, counted); a writer thread takes it in batches every ``POLL_S``, validates
+(``recordings.cdr_check``), writes and flushes: no Python per sample on Zenoh's threads, no
+lock nor thread wake-up per message. ``log_time`` = receive time on the injected clock;
 ``publish_time`` = the sender's ``header.stamp`` for messages that start with a
-``std_msgs/Header`` (read straight from the CDR bytes), else the receive time.
-Crash safety: the writer closes a chunk at least every ``flush_period_s``, so ``kill -9``
-loses at most that much (plus whatever was queued); ``recordings.repair`` recovers the rest.
-Works the same on ``ZenohBus`` (real time) and ``LocalBus`` (lockstep).
+``std_msgs/Header``, else the receive time. Crash safety: a chunk closes at least every
+``flush_period_s``, so ``kill -9`` loses at most that much (plus whatever was queued);
+``recordings.repair`` recovers the rest. Works the same on ``ZenohBus`` (real time) and ``LocalBus`` (lockstep).
 """
 
 from __future__ import annotations
 
 import logging
-import struct
 import threading
 import time
 import uuid
@@ -26,25 +27,24 @@ from typing import Mapping
 
 from hardware.clock import WallClock
 from hardware.config import read_toml_table
+from recordings.cdr_check import check_payload, has_header, header_stamp_ns
 from recordings.errors import RecordingError
 from recordings.mcap_writer import GAPS_METADATA, RECORDER_STATS_METADATA, SESSION_METADATA, URDF_ATTACHMENT, SessionWriter
 from teleop.bus import codec, topics
 
 log = logging.getLogger(__name__)
 
-_CDR_LE = b"\x00\x01"
-_CDR_BE = b"\x00\x00"
 
 
 #: Shortest silence of a periodic topic counted as a gap [s] (see ``Recorder._gap_ns``).
 GAP_MIN_S = 0.1
 #: The writer thread takes the queue this often [s], at most ``BATCH`` messages between two
 #: looks at the clock (for the flush period).
-POLL_S = 0.01
+POLL_S = 0.05
 BATCH = 1024
 #: On Zenoh, samples wait in its FIFO channel (at most ``FIFO_CAPACITY``) until the intake
 #: thread takes them, every ``INTAKE_S`` [s], ``TAKE`` at a time.
-INTAKE_S = 0.002
+INTAKE_S = 0.005
 FIFO_CAPACITY = 65_536
 TAKE = 64
 
@@ -58,8 +58,8 @@ class RecorderConfig:
     chunk_size_bytes: a chunk closes when this much (uncompressed) is buffered (256 KiB).
     flush_period_s: a chunk also closes at least this often (0.25 s): the kill -9 loss bound.
     queue_size: messages the callback may queue ahead of the writer before it drops (200 000).
-    validate: decode every payload with ``teleop.bus.codec`` and reject malformed ones (True),
-        so the file stays readable by every MCAP/ROS 2 tool.
+    validate: reject malformed payloads (True; ``recordings.cdr_check.check_payload``), so the
+        file stays readable by every MCAP/ROS 2 tool.
     fsync: also fsync at each flush (survives power loss, not only process death).
     extra_topics: key → msg_type for topics outside ``teleop.bus.topics.TOPICS``.
     """
@@ -108,9 +108,8 @@ class TopicCounts:
 
 
 class _Topic:
-    """What the recorder keeps of one topic: its counters (``seen``: taken from the queue by
-    the writer), its type (None: unknown, rejected), its gap threshold [ns] and newest receive
-    time [ns], and what validation remembers of its layout (``check_payload``)."""
+    """One topic's counters (``seen``: taken from the queue by the writer), type (None:
+    unknown), gap threshold and newest receive time [ns], ``check_payload``'s ``layout``."""
 
     __slots__ = ("msg_type", "gap_ns", "seen", "written", "dropped", "rejected", "registered", "has_header",
                  "last_ns", "layout")
@@ -119,69 +118,16 @@ class _Topic:
         self.msg_type, self.gap_ns = msg_type, gap_ns
         self.seen = self.written = self.dropped = self.rejected = 0
         self.registered = self.has_header = False
-        self.last_ns: int | None = None
-        self.layout: tuple[int, bytes] | None = None
+        self.last_ns, self.layout = None, None
 
     def counts(self) -> TopicCounts:
         return TopicCounts(self.seen + self.dropped, self.written, self.dropped, self.rejected)
-
-
-def check_payload(topic: _Topic, data: bytes) -> None:
-    """``CodecError`` (or the deserialiser's error) unless ``data`` is exactly one ``topic.msg_type``.
-
-    Little-endian JointStates: ``codec.joint_state_layout`` (the layout checked once per size,
-    then its bytes and counts compared). Little-endian PoseStampeds: fully decoded once; a
-    later payload of the same size and the same bytes from the frame id's length to its end
-    has the same layout (only the stamp and the float64 fields differ, and any bytes are a
-    float64), so it is as valid. Everything else: ``codec.decode``."""
-    msg_type = topic.msg_type
-    if data[:2] == _CDR_LE:
-        if msg_type == codec.JOINT_STATE:
-            codec.joint_state_layout(data)
-            return
-        if msg_type == codec.POSE_STAMPED:
-            kept = topic.layout
-            if kept is not None and len(data) == kept[0] and data[12:12 + len(kept[1])] == kept[1]:
-                return
-            codec.decode(msg_type, data)
-            (frame_size,) = struct.unpack_from("<I", data, 12)
-            topic.layout = (len(data), data[12:16 + frame_size])
-            return
-    codec.decode(msg_type, data)
 
 
 def new_session_id(now: datetime | None = None) -> str:
     """``YYYYmmdd-HHMMSS-xxxxxx`` (UTC, random suffix): sortable and unique."""
     now = now or datetime.now(timezone.utc)
     return f"{now:%Y%m%d-%H%M%S}-{uuid.uuid4().hex[:6]}"
-
-
-def header_stamp_ns(data: bytes) -> int | None:
-    """``header.stamp`` of a CDR message whose first field is a ``std_msgs/Header``, in ns.
-
-    Layout: 4-byte encapsulation (``00 01`` little, ``00 00`` big endian), then int32 sec,
-    uint32 nanosec. None when the bytes are too short or the encapsulation is unknown.
-    """
-    if len(data) < 12:
-        return None
-    kind = data[:2]
-    if kind == _CDR_LE:
-        sec, nsec = struct.unpack_from("<iI", data, 4)
-    elif kind == _CDR_BE:
-        sec, nsec = struct.unpack_from(">iI", data, 4)
-    else:
-        return None
-    if sec < 0 or nsec >= 1_000_000_000:
-        return None
-    return sec * 1_000_000_000 + nsec
-
-
-def _has_header(msgdef: str) -> bool:
-    for line in msgdef.splitlines():
-        line = line.split("#", 1)[0].strip()
-        if line:
-            return line.split()[0] in ("std_msgs/Header", "std_msgs/msg/Header", "Header")
-    return False
 
 
 def _urdf_bytes(urdf: str | Path) -> bytes:
@@ -207,23 +153,13 @@ class Recorder:
 
     URDF_ATTACHMENT = URDF_ATTACHMENT
 
-    def __init__(
-        self,
-        bus,
-        path: str | Path,
-        metadata: Mapping[str, Mapping[str, object]] | None = None,
-        clock=None,
-        *,
-        urdf: str | Path | None = None,
-        config: RecorderConfig | None = None,
-        session_id: str | None = None,
-        force: bool = False,
-    ) -> None:
+    def __init__(self, bus, path: str | Path, metadata: Mapping[str, Mapping[str, object]] | None = None,
+                 clock=None, *, urdf: str | Path | None = None, config: RecorderConfig | None = None,
+                 session_id: str | None = None, force: bool = False) -> None:
         clock = WallClock() if clock is None else clock
         self.config = config or RecorderConfig()
         self.clock = clock
         self.session_id = session_id or Path(path).stem  # the file name is the id unless told
-        self._codec = codec
         self._types = {k: spec.msg_type for k, spec in topics.TOPICS.items()}
         self._types.update(self.config.extra_topics)
         self._specs = topics.TOPICS
@@ -231,9 +167,8 @@ class Recorder:
             if not isinstance(values, Mapping):
                 raise RecordingError(f"metadata[{name!r}] must be a dict of values, got {type(values).__name__}")
         urdf_data = None if urdf is None else _urdf_bytes(urdf)
-        self._writer = SessionWriter(
-            path, compression=self.config.compression, chunk_size_bytes=self.config.chunk_size_bytes, force=force
-        )
+        self._writer = SessionWriter(path, compression=self.config.compression,
+                                     chunk_size_bytes=self.config.chunk_size_bytes, force=force)
         self.path = self._writer.path
         self._topics: dict[str, _Topic] = {}
         self._lock = threading.Lock()
@@ -241,12 +176,10 @@ class Recorder:
         self._queue: deque[tuple[str, bytes, int]] = deque()
         self._capacity = self.config.queue_size
         self._stop, self._stop_intake = threading.Event(), threading.Event()
-        self._accepting = True
-        self._closed = False
+        self._accepting, self._closed = True, False
         self._error: BaseException | None = None
         self._warned: Counter = Counter()
-        #: topic -> [[from_ns, to_ns], ...]
-        self.gaps: dict[str, list[list[int]]] = {}
+        self.gaps: dict[str, list[list[int]]] = {}  # topic -> [[from_ns, to_ns], ...]
 
         t0_ns = self._now_ns()
         session = {
@@ -299,10 +232,9 @@ class Recorder:
                 topic.dropped += 1
 
     def _run_intake(self) -> None:
-        """Every ``INTAKE_S``: move what waits in Zenoh's channel to the queue, each take of up
-        to ``TAKE`` samples stamped with the clock when taken (the receive time, up to
-        ``INTAKE_S`` late); a full queue drops and counts. Kept apart from the writer, so a
-        stalled disk drops messages here instead of holding up Zenoh's network thread."""
+        """Every ``INTAKE_S``: Zenoh's channel to the queue, each take of ``TAKE`` stamped when
+        taken (the receive time, up to ``INTAKE_S`` late); a full queue drops and counts. Apart
+        from the writer: a stalled disk drops messages here, never holds up Zenoh's threads."""
         take, queue, capacity = self._fifo.take, self._queue, self._capacity
         try:
             while True:
@@ -328,37 +260,34 @@ class Recorder:
 
     # -- writer thread -----------------------------------------------------------------
     def _run(self) -> None:
-        """Every ``POLL_S``: write what is queued, in batches of ``BATCH``; close a chunk every
-        ``flush_period_s``; on stop, write everything left."""
+        """Every ``POLL_S``: write the queue (``BATCH`` at a time), a chunk per ``flush_period_s``."""
         period_s = self.config.flush_period_s
-        next_flush = time.monotonic() + period_s
+        next_flush, more = time.monotonic() + period_s, True
         try:
             while True:
                 stopping = self._stop.wait(max(0.0, min(POLL_S, next_flush - time.monotonic())))
-                while self._drain(BATCH) == BATCH or (stopping and self._queue):
+                while more:
+                    more = self._drain(BATCH) == BATCH or (stopping and bool(self._queue))
                     if time.monotonic() >= next_flush:
                         self._writer.flush(self.config.fsync)
                         next_flush = time.monotonic() + period_s
                 if stopping:
                     break
-                if time.monotonic() >= next_flush:
-                    self._writer.flush(self.config.fsync)
-                    next_flush = time.monotonic() + period_s
+                more = True
         except BaseException as exc:  # a dead writer must be reported by close(), not vanish
             log.exception("recorder writer thread failed")
             self._error = exc
 
     def _reject(self, key: str, topic: _Topic, why: str) -> None:
         topic.rejected += 1
-        if self._warned[(key, why[:40])] < 3:
-            self._warned[(key, why[:40])] += 1
+        self._warned[(key, why[:40])] += 1
+        if self._warned[(key, why[:40])] <= 3:
             log.warning("recorder: rejected a message on %s: %s", key, why)
 
     def _drain(self, limit: int) -> int:
         """Write up to ``limit`` queued messages; returns how many were taken."""
         popleft, topics_get, writer = self._queue.popleft, self._topics.get, self._writer
-        validate = self.config.validate
-        n = 0
+        validate, n = self.config.validate, 0
         while n < limit:
             try:
                 key, payload, t_ns = popleft()
@@ -373,7 +302,7 @@ class Recorder:
                 continue
             if validate:
                 try:
-                    check_payload(topic, payload)
+                    topic.layout = check_payload(topic.msg_type, payload, topic.layout)
                 except Exception as exc:  # CodecError, or anything the deserialiser raises
                     self._reject(key, topic, f"malformed {topic.msg_type} payload ({exc})")
                     continue
@@ -389,8 +318,8 @@ class Recorder:
         return n
 
     def _register(self, key: str, topic: _Topic) -> None:
-        msgdef = self._codec.msgdef_text(topic.msg_type)
-        topic.has_header = _has_header(msgdef)
+        msgdef = codec.msgdef_text(topic.msg_type)
+        topic.has_header = has_header(msgdef)
         spec = self._specs.get(key)
         meta = {"msg_type": topic.msg_type}
         if spec is not None:
@@ -423,7 +352,7 @@ class Recorder:
 
     @property
     def error(self) -> BaseException | None:
-        """The exception that stopped the writer thread (disk full, ...), else None."""
+        """The exception that stopped the writer (disk full, ...) or intake thread, else None."""
         return self._error
 
     def pending(self) -> int:
@@ -434,8 +363,7 @@ class Recorder:
         """Stop receiving, write everything queued, store the counters, finish the file."""
         if self._closed:
             return self.stats()
-        self._closed = True
-        self._accepting = False
+        self._closed, self._accepting = True, False
         self._stop_intake.set()
         if hasattr(self, "_intake"):
             self._intake.join()  # it took what was waiting in Zenoh's channel
@@ -449,10 +377,8 @@ class Recorder:
         try:
             if self._error is None:
                 stop_ns = self._now_ns()
-                self._writer.add_metadata(
-                    RECORDER_STATS_METADATA,
-                    {"stop_log_time_ns": stop_ns, **{k: vars(v) for k, v in stats.items()}},
-                )
+                self._writer.add_metadata(RECORDER_STATS_METADATA, {"stop_log_time_ns": stop_ns,
+                                                                    **{k: vars(v) for k, v in stats.items()}})
                 self._writer.add_metadata(GAPS_METADATA, self.open_gaps(stop_ns))
         finally:
             self._writer.close()
