@@ -360,7 +360,7 @@ def test_the_fast_message_path_writes_the_bytes_mcap_writes(tmp_path):
 def test_validation_rejects_every_mutation_the_full_decoder_rejects(msg_type):
     """The recorder's cheap check (a layout once per size, then compared) against
     ``codec.decode`` on mutations of valid payloads: it rejects all that decode rejects."""
-    from recordings.recorder import _Topic, check_payload
+    from recordings.cdr_check import check_payload
     from teleop.errors import CodecError
 
     good = {codec.JOINT_STATE: [codec.encode(codec.JOINT_STATE, codec.joint_state(["a", "bc"], [0.1, 0.2], [1, 2],
@@ -371,11 +371,10 @@ def test_validation_rejects_every_mutation_the_full_decoder_rejects(msg_type):
                                  codec.encode(codec.POSE_STAMPED, codec.pose_stamped([1, 2, 3], [1, 0, 0, 0], 2.0,
                                                                                      frame_id="wrld"))]}[msg_type]
     rng = np.random.default_rng(7)
-    topic = _Topic(msg_type, 1)
-    checked = 0
+    kept, checked = None, 0
     for trial in range(3000):
         base = bytearray(good[trial % 2])
-        check_payload(topic, bytes(base))  # a valid one first: its layout is kept
+        kept = check_payload(msg_type, bytes(base), kept)  # a valid one first: its layout is kept
         kind = trial % 4
         if kind == 0:
             base[rng.integers(len(base))] = rng.integers(256)
@@ -391,6 +390,6 @@ def test_validation_rejects_every_mutation_the_full_decoder_rejects(msg_type):
             codec.decode(msg_type, data)
         except CodecError:
             with pytest.raises(Exception):
-                check_payload(topic, data)
+                check_payload(msg_type, data, kept)
             checked += 1
     assert checked > 300
