@@ -11,14 +11,16 @@ Usage: ``.venv/bin/python benchmarks/recorder_throughput.py [--seconds S] [--cpu
 3. The same with the recorder in its own process (``exograsp record``), as deployed.
 4. CPU per message (``--cpu-only`` runs only this): ``exograsp record`` in its own process fed
    the mix of a 1 kHz session (``SESSION_1KHZ_MIX``: the two command topics at 1 kHz, the
-   other topics at their rates, ~3,100 messages/s) from this process; the recorder's
+   other topics at their rates, 3,910 messages/s) from this process; the recorder's
    utime + stime (``/proc/<pid>/stat``, per thread from ``/proc/<pid>/task``) over the
    traffic, as a share of one core and as CPU µs per message (idle share measured first).
+5. ``--session``: only the recorder's CPU in a 20 s ``exograsp session --sim --rate-hz 1000``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import socket
@@ -27,6 +29,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from hardware.clock import SimClock, WallClock
 from recordings.mcap_writer import RECORDER_STATS_METADATA
@@ -221,13 +225,56 @@ def cpu_per_message(tmp: Path, seconds: float, compression: str = "zstd") -> dic
     return out
 
 
+def session_cpu(out: Path, seconds: float = 20.0) -> dict:
+    """``exograsp session --sim --rate-hz 1000``: its recorder's CPU (``/proc``, sampled every 0.5 s)
+    over the steady part, from 3 s after its first message to 1 s before its last."""
+    exe = Path(sys.executable).parent / "exograsp"
+    proc = subprocess.Popen([str(exe), "session", "--sim", "--rate-hz", "1000", "--duration", str(seconds), "--json",
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    pid = None
+    while pid is None and proc.poll() is None:
+        for d in Path("/proc").iterdir():
+            try:
+                argv = (d / "cmdline").read_bytes().split(b"\0") if d.name.isdigit() else []
+            except OSError:
+                continue
+            if b"record" in argv and str(out).encode() in argv:
+                pid = int(d.name)
+        time.sleep(0.05)
+    samples = []  # (time [s], process CPU [s])
+    while proc.poll() is None:
+        try:
+            samples.append((time.monotonic(), _cpu_s(pid)[0]))
+        except OSError:  # it has ended
+            break
+        time.sleep(0.5)
+    report = json.loads(proc.communicate()[0].strip().splitlines()[0])
+    with Recording(report["recording"] if "recording" in report else next(out.glob("*.mcap"))) as rec:
+        log_s = np.sort([m.log_time_ns for m in rec.raw_messages(list(rec.channels))]) * 1e-9
+    window = [(t, c) for t, c in samples if log_s[0] + 3.0 <= t <= log_s[-1] - 1.0]
+    (ta, ca), (tb, cb) = window[0], window[-1]
+    n = int(np.sum((log_s >= ta) & (log_s <= tb)))
+    res = {"core_share": (cb - ca) / (tb - ta), "msg_s": n / (tb - ta), "cpu_us_per_msg": (cb - ca) / n * 1e6,
+           "overruns": {k: report[k]["overruns"] for k in ("hand_rate", "exo_rate") if k in report},
+           "load_1min": os.getloadavg()[0]}
+    print(f"session recorder ({tb - ta:.1f} s steady, {res['msg_s']:.0f} msg/s, load {res['load_1min']:.1f}): "
+          f"{100 * res['core_share']:.1f} % of a core, {res['cpu_us_per_msg']:.1f} µs/message; "
+          f"overruns {res['overruns']}")
+    return res
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=5.0, help="traffic duration per run (default 5)")
     parser.add_argument("--cpu-only", action="store_true", help="only the recorder process's CPU per message")
     parser.add_argument("--compression", default="zstd", help="for the CPU run (zstd, lz4, none)")
+    parser.add_argument("--session", action="store_true",
+                        help="only the recorder's CPU in a 20 s 'exograsp session --sim --rate-hz 1000'")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
+        if args.session:
+            session_cpu(Path(tmp) / "session")
+            return
         cpu_per_message(Path(tmp), max(args.seconds, 10.0), args.compression)
         if args.cpu_only:
             return
