@@ -15,6 +15,7 @@ Usage: ``.venv/bin/python benchmarks/recorder_throughput.py [--seconds S] [--cpu
    utime + stime (``/proc/<pid>/stat``, per thread from ``/proc/<pid>/task``) over the
    traffic, as a share of one core and as CPU µs per message (idle share measured first).
 5. ``--session``: only the recorder's CPU in a 20 s ``exograsp session --sim --rate-hz 1000``.
+6. ``--writer``: only the writer's CPU per message, messages already queued (one thread).
 """
 
 from __future__ import annotations
@@ -225,6 +226,36 @@ def cpu_per_message(tmp: Path, seconds: float, compression: str = "zstd") -> dic
     return out
 
 
+def writer_cpu(tmp: Path, seconds: float = 10.0) -> dict:
+    """The writer's own CPU per message (``time.thread_time``, this thread): ``seconds`` of the
+    session mix already queued, written by ``Recorder._drain`` per compression and validation."""
+    cap = _Capture()
+    run_traffic(SessionTraffic(cap, SimClock()), seconds)
+
+    class _NoBus:
+        def subscribe(self, key_expr, callback):
+            return type("S", (), {"close": lambda self: None})()
+
+    out = {}
+    for compression in ("zstd", "lz4", "none"):
+        for validate in (True, False):
+            path = tmp / f"w_{compression}_{validate}.mcap"
+            rec = Recorder(_NoBus(), path, {}, SimClock(), config=RecorderConfig(compression=compression,
+                                                                                validate=validate))
+            rec._stop.set()  # its thread ends; this one writes
+            rec._thread.join()
+            rec._queue.extend((k, p, i * 1000) for i, (k, p) in enumerate(cap.items))
+            t0 = time.thread_time()
+            while rec._drain(1024):
+                pass
+            rec._writer.flush()
+            out[(compression, validate)] = (time.thread_time() - t0) / len(cap.items) * 1e6
+            rec.close()
+            print(f"  writer, {compression:<5} validate={validate!s:<5}: {out[(compression, validate)]:5.1f} µs/message, "
+                  f"{path.stat().st_size / 1e6:.2f} MB")
+    return out
+
+
 def session_cpu(out: Path, seconds: float = 20.0) -> dict:
     """``exograsp session --sim --rate-hz 1000``: its recorder's CPU (``/proc``, sampled every 0.5 s)
     over the steady part, from 3 s after its first message to 1 s before its last."""
@@ -270,8 +301,12 @@ def main() -> None:
     parser.add_argument("--compression", default="zstd", help="for the CPU run (zstd, lz4, none)")
     parser.add_argument("--session", action="store_true",
                         help="only the recorder's CPU in a 20 s 'exograsp session --sim --rate-hz 1000'")
+    parser.add_argument("--writer", action="store_true", help="only the writer's CPU per message (queued messages)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
+        if args.writer:
+            writer_cpu(Path(tmp))
+            return
         if args.session:
             session_cpu(Path(tmp) / "session")
             return
