@@ -225,7 +225,7 @@ class Recorder:
         if not self._accepting:
             return
         if len(self._queue) < self._capacity:
-            self._queue.append((key, payload, self._now_ns()))
+            self._queue.append((str(key), bytes(payload), self._now_ns()))
         else:
             topic = self._topic(key)
             with self._lock:

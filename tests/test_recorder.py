@@ -393,3 +393,27 @@ def test_validation_rejects_every_mutation_the_full_decoder_rejects(msg_type):
                 check_payload(msg_type, data, kept)
             checked += 1
     assert checked > 300
+
+
+def test_zenoh_intake_counts_drops_and_survives_the_bus_closing_first(tmp_path):
+    """Over Zenoh the samples wait in Zenoh's FIFO channel and the intake thread queues them:
+    a full queue drops and counts (every reliable event is received, written or dropped),
+    and a bus closed before the recorder ends the intake quietly."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with ZenohBus(BusConfig(listen=(endpoint,))) as rbus, ZenohBus(BusConfig(connect=(endpoint,))) as pbus:
+        rec = Recorder(rbus, tmp_path / "d.mcap", {}, WallClock(), config=RecorderConfig(queue_size=8))
+        pub = pbus.publisher(topics.EVENTS)  # reliable, congestion block: nothing lost on the way
+        deadline = time.monotonic() + 5.0
+        while not rec.stats() and time.monotonic() < deadline:
+            pub.put(codec.json_payload({"kind": "probe"}))
+            time.sleep(0.05)
+        n_probes = rec.stats()[topics.EVENTS].received
+        for i in range(2000):
+            pub.put(codec.json_payload({"kind": "seq", "i": i}))
+        time.sleep(1.0)
+    assert rec.error is None
+    c = rec.close()[topics.EVENTS]
+    assert c.received >= n_probes + 2000 and c.received == c.written + c.dropped and c.dropped > 0
+    with Recording(tmp_path / "d.mcap") as r:
+        assert r.message_counts[topics.EVENTS] == c.written
+        assert r.metadata_values("exograsp.recorder_stats")[topics.EVENTS]["dropped"] == c.dropped

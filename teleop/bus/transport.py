@@ -197,14 +197,18 @@ class ZenohFifo:
     taken: no Python runs per sample on Zenoh's threads. When ``capacity`` samples wait, Zenoh's
     network thread waits too: take them more often than that."""
 
-    def __init__(self, subscriber) -> None:
-        self._sub = subscriber
+    def __init__(self, subscriber, error) -> None:
+        self._sub, self._error = subscriber, error
 
     def take(self, limit: int) -> list[tuple[str, bytes]]:
-        """Up to ``limit`` waiting samples as ``(key, payload)``, oldest first (none: [])."""
+        """Up to ``limit`` waiting samples as ``(key, payload)``, oldest first (none, or the
+        subscription or bus closed: [])."""
         out, try_recv = [], self._sub.try_recv
-        while len(out) < limit and (sample := try_recv()) is not None:
-            out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        try:
+            while len(out) < limit and (sample := try_recv()) is not None:
+                out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        except self._error:  # undeclared: nothing more will come
+            pass
         return out
 
     def close(self) -> None:
@@ -287,7 +291,8 @@ class ZenohBus(_BusBase):
         self._check_open()
         _check_capacity(capacity)
         try:
-            box = ZenohFifo(self._session.declare_subscriber(key_expr, self._zenoh.handlers.FifoChannel(capacity)))
+            box = ZenohFifo(self._session.declare_subscriber(key_expr, self._zenoh.handlers.FifoChannel(capacity)),
+                            self._zenoh.ZError)
         except self._zenoh.ZError as exc:
             raise BusError(f"cannot subscribe to {key_expr!r}: {exc}") from None
         self._owned.append(box)
