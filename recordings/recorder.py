@@ -1,7 +1,7 @@
 """The recorder: every message under ``exograsp/**`` on a bus, bytes unchanged, into MCAP.
 
 Intake: on a ``ZenohBus`` samples wait in Zenoh's FIFO channel (``bus.fifo``) and a thread
-takes them every ``INTAKE_S``, stamping the receive time; on a ``LocalBus`` the callback
+waits on it (without the GIL) and takes what came, stamping the receive time; on a ``LocalBus`` the callback
 stamps inside the put. Either appends ``(key, payload, t_ns)`` to a bounded deque (full:
 dropped, counted); a writer thread takes it in batches every ``POLL_S``, validates
 (``recordings.cdr_check``), writes and flushes: no Python per sample on Zenoh's threads, no
@@ -43,8 +43,7 @@ GAP_MIN_S = 0.1
 POLL_S = 0.05
 BATCH = 1024
 #: On Zenoh, samples wait in its FIFO channel (at most ``FIFO_CAPACITY``) until the intake
-#: thread takes them, every ``INTAKE_S`` [s], ``TAKE`` at a time.
-INTAKE_S = 0.005
+#: thread takes them, up to ``TAKE`` at a time.
 FIFO_CAPACITY = 65_536
 TAKE = 64
 
@@ -175,7 +174,7 @@ class Recorder:
         #: (key, payload, receive time [ns]); deque append/popleft are atomic: no lock per message
         self._queue: deque[tuple[str, bytes, int]] = deque()
         self._capacity = self.config.queue_size
-        self._stop, self._stop_intake = threading.Event(), threading.Event()
+        self._stop = threading.Event()
         self._accepting, self._closed = True, False
         self._error: BaseException | None = None
         self._warned: Counter = Counter()
@@ -208,7 +207,8 @@ class Recorder:
             log.info("recording %s to %s with %s", self.config.key_expr, self.path, self.config)
         except BaseException:
             self._stop.set()
-            self._stop_intake.set()
+            if hasattr(self, "_intake"):
+                self._subscription.close()  # the intake's wait ends
             for thread in (getattr(self, "_thread", None), getattr(self, "_intake", None)):
                 if thread is not None:
                     thread.join()
@@ -232,21 +232,18 @@ class Recorder:
                 topic.dropped += 1
 
     def _run_intake(self) -> None:
-        """Every ``INTAKE_S``: Zenoh's channel to the queue, each take of ``TAKE`` stamped when
-        taken (the receive time, up to ``INTAKE_S`` late); a full queue drops and counts. Apart
-        from the writer: a stalled disk drops messages here, never holds up Zenoh's threads."""
+        """Zenoh's channel to the queue: wait for a sample (Zenoh's ``recv``, the GIL released),
+        take up to ``TAKE`` that came, stamp them with the receive time; a full queue drops and
+        counts. Ends when the subscription is closed and its channel empty. Apart from the
+        writer: a stalled disk drops messages here, never holds up Zenoh's threads."""
         take, queue, capacity = self._fifo.take, self._queue, self._capacity
         try:
-            while True:
-                stopping = self._stop_intake.wait(INTAKE_S)
-                while got := take(TAKE):
-                    t_ns = self._now_ns()
-                    room = capacity - len(queue)
-                    queue.extend([(key, payload, t_ns) for key, payload in got[:room]])
-                    for key, _ in got[max(room, 0):]:
-                        self._topic(key).dropped += 1
-                if stopping:
-                    break
+            while got := take(TAKE, wait=True):
+                t_ns = self._now_ns()
+                room = capacity - len(queue)
+                queue.extend([(key, payload, t_ns) for key, payload in got[:room]])
+                for key, _ in got[max(room, 0):]:
+                    self._topic(key).dropped += 1
         except BaseException as exc:
             log.exception("recorder intake thread failed")
             self._error = exc
@@ -364,13 +361,12 @@ class Recorder:
         if self._closed:
             return self.stats()
         self._closed, self._accepting = True, False
-        self._stop_intake.set()
-        if hasattr(self, "_intake"):
-            self._intake.join()  # it took what was waiting in Zenoh's channel
         try:
-            self._subscription.close()
+            self._subscription.close()  # on Zenoh: the intake takes what waits in the channel, then ends
         except Exception:  # the bus may already be closed
             log.debug("recorder: unsubscribe failed", exc_info=True)
+        if hasattr(self, "_intake"):
+            self._intake.join()
         self._stop.set()
         self._thread.join()
         stats = self.stats()

@@ -200,14 +200,17 @@ class ZenohFifo:
     def __init__(self, subscriber, error) -> None:
         self._sub, self._error = subscriber, error
 
-    def take(self, limit: int) -> list[tuple[str, bytes]]:
-        """Up to ``limit`` waiting samples as ``(key, payload)``, oldest first (none, or the
-        subscription or bus closed: [])."""
-        out, try_recv = [], self._sub.try_recv
+    def take(self, limit: int, wait: bool = False) -> list[tuple[str, bytes]]:
+        """Up to ``limit`` waiting samples as ``(key, payload)``, oldest first; ``wait``: block
+        (the GIL released) until at least one came. [] when none waits, or when the subscription
+        or the bus is closed and nothing waits any more."""
+        out, channel = [], self._sub.handler  # (the handler's, not the subscriber's: close may run meanwhile)
         try:
-            while len(out) < limit and (sample := try_recv()) is not None:
+            sample = channel.recv() if wait else channel.try_recv()
+            while sample is not None:
                 out.append((str(sample.key_expr), sample.payload.to_bytes()))
-        except self._error:  # undeclared: nothing more will come
+                sample = channel.try_recv() if len(out) < limit else None
+        except self._error:  # closed: nothing more will come
             pass
         return out
 
