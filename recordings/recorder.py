@@ -1,23 +1,24 @@
 """The recorder: every message under ``exograsp/**`` on a bus, bytes unchanged, into MCAP.
 
-The bus callback only stamps the receive time and queues ``(key, payload, t_ns)``; a writer
-thread validates, writes and flushes. ``log_time`` = receive time on the injected clock;
+Intake: on a ``ZenohBus`` samples wait in Zenoh's FIFO channel (``bus.fifo``) and a thread
+waits on it (without the GIL) and takes what came, stamping the receive time; on a ``LocalBus`` the callback
+stamps inside the put. Either appends ``(key, payload, t_ns)`` to a bounded deque (full:
+dropped, counted); a writer thread takes it in batches every ``POLL_S``, validates
+(``recordings.cdr_check``), writes and flushes: no Python per sample on Zenoh's threads, no
+lock nor thread wake-up per message. ``log_time`` = receive time on the injected clock;
 ``publish_time`` = the sender's ``header.stamp`` for messages that start with a
-``std_msgs/Header`` (read straight from the CDR bytes), else the receive time.
-Crash safety: the writer closes a chunk at least every ``flush_period_s``, so ``kill -9``
-loses at most that much (plus whatever was queued); ``recordings.repair`` recovers the rest.
-Works the same on ``ZenohBus`` (real time) and ``LocalBus`` (lockstep).
+``std_msgs/Header``, else the receive time. Crash safety: a chunk closes at least every
+``flush_period_s``, so ``kill -9`` loses at most that much (plus whatever was queued);
+``recordings.repair`` recovers the rest. Works the same on ``ZenohBus`` (real time) and ``LocalBus`` (lockstep).
 """
 
 from __future__ import annotations
 
 import logging
-import queue
-import struct
 import threading
 import time
 import uuid
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field, fields
 from datetime import datetime, timezone
 from importlib import metadata as importlib_metadata
@@ -26,19 +27,25 @@ from typing import Mapping
 
 from hardware.clock import WallClock
 from hardware.config import read_toml_table
+from recordings.cdr_check import check_payload, has_header, header_stamp_ns
 from recordings.errors import RecordingError
 from recordings.mcap_writer import GAPS_METADATA, RECORDER_STATS_METADATA, SESSION_METADATA, URDF_ATTACHMENT, SessionWriter
 from teleop.bus import codec, topics
 
 log = logging.getLogger(__name__)
 
-_STOP = object()
-_CDR_LE = b"\x00\x01"
-_CDR_BE = b"\x00\x00"
 
 
 #: Shortest silence of a periodic topic counted as a gap [s] (see ``Recorder._gap_ns``).
 GAP_MIN_S = 0.1
+#: The writer thread takes the queue this often [s], at most ``BATCH`` messages between two
+#: looks at the clock (for the flush period).
+POLL_S = 0.05
+BATCH = 1024
+#: On Zenoh, samples wait in its FIFO channel (at most ``FIFO_CAPACITY``) until the intake
+#: thread takes them, up to ``TAKE`` at a time.
+FIFO_CAPACITY = 65_536
+TAKE = 64
 
 
 @dataclass(frozen=True)
@@ -50,8 +57,8 @@ class RecorderConfig:
     chunk_size_bytes: a chunk closes when this much (uncompressed) is buffered (256 KiB).
     flush_period_s: a chunk also closes at least this often (0.25 s): the kill -9 loss bound.
     queue_size: messages the callback may queue ahead of the writer before it drops (200 000).
-    validate: decode every payload with ``teleop.bus.codec`` and reject malformed ones (True),
-        so the file stays readable by every MCAP/ROS 2 tool.
+    validate: reject malformed payloads (True; ``recordings.cdr_check.check_payload``), so the
+        file stays readable by every MCAP/ROS 2 tool.
     fsync: also fsync at each flush (survives power loss, not only process death).
     extra_topics: key → msg_type for topics outside ``teleop.bus.topics.TOPICS``.
     """
@@ -99,38 +106,27 @@ class TopicCounts:
     rejected: int = 0
 
 
+class _Topic:
+    """One topic's counters (``seen``: taken from the queue by the writer), type (None:
+    unknown), gap threshold and newest receive time [ns], ``check_payload``'s ``layout``."""
+
+    __slots__ = ("msg_type", "gap_ns", "seen", "written", "dropped", "rejected", "registered", "has_header",
+                 "last_ns", "layout")
+
+    def __init__(self, msg_type: str | None, gap_ns: int) -> None:
+        self.msg_type, self.gap_ns = msg_type, gap_ns
+        self.seen = self.written = self.dropped = self.rejected = 0
+        self.registered = self.has_header = False
+        self.last_ns, self.layout = None, None
+
+    def counts(self) -> TopicCounts:
+        return TopicCounts(self.seen + self.dropped, self.written, self.dropped, self.rejected)
+
+
 def new_session_id(now: datetime | None = None) -> str:
     """``YYYYmmdd-HHMMSS-xxxxxx`` (UTC, random suffix): sortable and unique."""
     now = now or datetime.now(timezone.utc)
     return f"{now:%Y%m%d-%H%M%S}-{uuid.uuid4().hex[:6]}"
-
-
-def header_stamp_ns(data: bytes) -> int | None:
-    """``header.stamp`` of a CDR message whose first field is a ``std_msgs/Header``, in ns.
-
-    Layout: 4-byte encapsulation (``00 01`` little, ``00 00`` big endian), then int32 sec,
-    uint32 nanosec. None when the bytes are too short or the encapsulation is unknown.
-    """
-    if len(data) < 12:
-        return None
-    kind = data[:2]
-    if kind == _CDR_LE:
-        sec, nsec = struct.unpack_from("<iI", data, 4)
-    elif kind == _CDR_BE:
-        sec, nsec = struct.unpack_from(">iI", data, 4)
-    else:
-        return None
-    if sec < 0 or nsec >= 1_000_000_000:
-        return None
-    return sec * 1_000_000_000 + nsec
-
-
-def _has_header(msgdef: str) -> bool:
-    for line in msgdef.splitlines():
-        line = line.split("#", 1)[0].strip()
-        if line:
-            return line.split()[0] in ("std_msgs/Header", "std_msgs/msg/Header", "Header")
-    return False
 
 
 def _urdf_bytes(urdf: str | Path) -> bytes:
@@ -156,23 +152,13 @@ class Recorder:
 
     URDF_ATTACHMENT = URDF_ATTACHMENT
 
-    def __init__(
-        self,
-        bus,
-        path: str | Path,
-        metadata: Mapping[str, Mapping[str, object]] | None = None,
-        clock=None,
-        *,
-        urdf: str | Path | None = None,
-        config: RecorderConfig | None = None,
-        session_id: str | None = None,
-        force: bool = False,
-    ) -> None:
+    def __init__(self, bus, path: str | Path, metadata: Mapping[str, Mapping[str, object]] | None = None,
+                 clock=None, *, urdf: str | Path | None = None, config: RecorderConfig | None = None,
+                 session_id: str | None = None, force: bool = False) -> None:
         clock = WallClock() if clock is None else clock
         self.config = config or RecorderConfig()
         self.clock = clock
         self.session_id = session_id or Path(path).stem  # the file name is the id unless told
-        self._codec = codec
         self._types = {k: spec.msg_type for k, spec in topics.TOPICS.items()}
         self._types.update(self.config.extra_topics)
         self._specs = topics.TOPICS
@@ -180,21 +166,19 @@ class Recorder:
             if not isinstance(values, Mapping):
                 raise RecordingError(f"metadata[{name!r}] must be a dict of values, got {type(values).__name__}")
         urdf_data = None if urdf is None else _urdf_bytes(urdf)
-        self._writer = SessionWriter(
-            path, compression=self.config.compression, chunk_size_bytes=self.config.chunk_size_bytes, force=force
-        )
+        self._writer = SessionWriter(path, compression=self.config.compression,
+                                     chunk_size_bytes=self.config.chunk_size_bytes, force=force)
         self.path = self._writer.path
-        self.counts: dict[str, TopicCounts] = {}
+        self._topics: dict[str, _Topic] = {}
         self._lock = threading.Lock()
-        self._queue: queue.Queue = queue.Queue(maxsize=self.config.queue_size)
-        self._accepting = True
-        self._closed = False
+        #: (key, payload, receive time [ns]); deque append/popleft are atomic: no lock per message
+        self._queue: deque[tuple[str, bytes, int]] = deque()
+        self._capacity = self.config.queue_size
+        self._stop = threading.Event()
+        self._accepting, self._closed = True, False
         self._error: BaseException | None = None
         self._warned: Counter = Counter()
-        self._header_types: dict[str, bool] = {}
-        #: topic -> receive time of its newest message [ns]; topic -> [[from_ns, to_ns], ...]
-        self._last_ns: dict[str, int] = {}
-        self.gaps: dict[str, list[list[int]]] = {}
+        self.gaps: dict[str, list[list[int]]] = {}  # topic -> [[from_ns, to_ns], ...]
 
         t0_ns = self._now_ns()
         session = {
@@ -214,12 +198,20 @@ class Recorder:
             self._writer.flush()
             self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
             self._thread.start()
-            self._subscription = bus.subscribe(self.config.key_expr, self._on_message)
+            if hasattr(bus, "fifo"):  # Zenoh: samples wait in Zenoh's channel; a thread takes them
+                self._fifo = self._subscription = bus.fifo(self.config.key_expr, FIFO_CAPACITY)
+                self._intake = threading.Thread(target=self._run_intake, name="recorder-intake", daemon=True)
+                self._intake.start()
+            else:  # LocalBus: delivered inside the put, stamped there
+                self._subscription = bus.subscribe(self.config.key_expr, self._on_message)
             log.info("recording %s to %s with %s", self.config.key_expr, self.path, self.config)
         except BaseException:
-            if hasattr(self, "_thread"):
-                self._queue.put(_STOP)
-                self._thread.join()
+            self._stop.set()
+            if hasattr(self, "_intake"):
+                self._subscription.close()  # the intake's wait ends
+            for thread in (getattr(self, "_thread", None), getattr(self, "_intake", None)):
+                if thread is not None:
+                    thread.join()
             self._writer.close()  # a valid (empty) file rather than a truncated one
             raise
 
@@ -228,79 +220,109 @@ class Recorder:
         return max(0, int(round(self.clock.now_s() * 1e9)))
 
     def _on_message(self, key: str, payload: bytes) -> None:
+        """Inside a LocalBus put: stamp and queue, nothing else; a full queue drops the message
+        and counts it."""
         if not self._accepting:
             return
-        t_ns = self._now_ns()
-        with self._lock:
-            counts = self.counts.get(key)
-            if counts is None:
-                counts = self.counts[key] = TopicCounts()
-            counts.received += 1
-        try:
-            self._queue.put_nowait((str(key), bytes(payload), t_ns))
-        except queue.Full:
+        if len(self._queue) < self._capacity:
+            self._queue.append((str(key), bytes(payload), self._now_ns()))
+        else:
+            topic = self._topic(key)
             with self._lock:
-                counts.dropped += 1
+                topic.dropped += 1
+
+    def _run_intake(self) -> None:
+        """Zenoh's channel to the queue: wait for a sample (Zenoh's ``recv``, the GIL released),
+        take up to ``TAKE`` that came, stamp them with the receive time; a full queue drops and
+        counts. Ends when the subscription is closed and its channel empty. Apart from the
+        writer: a stalled disk drops messages here, never holds up Zenoh's threads."""
+        take, queue, capacity = self._fifo.take, self._queue, self._capacity
+        try:
+            while got := take(TAKE, wait=True):
+                t_ns = self._now_ns()
+                room = capacity - len(queue)
+                queue.extend([(key, payload, t_ns) for key, payload in got[:room]])
+                for key, _ in got[max(room, 0):]:
+                    self._topic(key).dropped += 1
+        except BaseException as exc:
+            log.exception("recorder intake thread failed")
+            self._error = exc
+
+    def _topic(self, key: str) -> _Topic:
+        with self._lock:
+            topic = self._topics.get(key)
+            if topic is None:
+                topic = self._topics[key] = _Topic(self._types.get(key), self._gap_ns(key))
+            return topic
 
     # -- writer thread -----------------------------------------------------------------
     def _run(self) -> None:
+        """Every ``POLL_S``: write the queue (``BATCH`` at a time), a chunk per ``flush_period_s``."""
         period_s = self.config.flush_period_s
-        next_flush = time.monotonic() + period_s
+        next_flush, more = time.monotonic() + period_s, True
         try:
             while True:
-                timeout = max(0.0, next_flush - time.monotonic())
-                try:
-                    item = self._queue.get(timeout=timeout)
-                except queue.Empty:
-                    item = None
-                if item is _STOP:
+                stopping = self._stop.wait(max(0.0, min(POLL_S, next_flush - time.monotonic())))
+                while more:
+                    more = self._drain(BATCH) == BATCH or (stopping and bool(self._queue))
+                    if time.monotonic() >= next_flush:
+                        self._writer.flush(self.config.fsync)
+                        next_flush = time.monotonic() + period_s
+                if stopping:
                     break
-                if item is not None:
-                    self._write(*item)
-                if time.monotonic() >= next_flush:
-                    self._writer.flush(self.config.fsync)
-                    next_flush = time.monotonic() + period_s
+                more = True
         except BaseException as exc:  # a dead writer must be reported by close(), not vanish
             log.exception("recorder writer thread failed")
             self._error = exc
 
-    def _reject(self, key: str, why: str) -> None:
-        with self._lock:
-            self.counts[key].rejected += 1
-        if self._warned[(key, why[:40])] < 3:
-            self._warned[(key, why[:40])] += 1
+    def _reject(self, key: str, topic: _Topic, why: str) -> None:
+        topic.rejected += 1
+        self._warned[(key, why[:40])] += 1
+        if self._warned[(key, why[:40])] <= 3:
             log.warning("recorder: rejected a message on %s: %s", key, why)
 
-    def _write(self, key: str, payload: bytes, t_ns: int) -> None:
-        msg_type = self._types.get(key)
-        if msg_type is None:
-            self._reject(key, "unknown topic (not in teleop.bus.topics.TOPICS nor RecorderConfig.extra_topics)")
-            return
-        if self.config.validate:
+    def _drain(self, limit: int) -> int:
+        """Write up to ``limit`` queued messages; returns how many were taken."""
+        popleft, topics_get, writer = self._queue.popleft, self._topics.get, self._writer
+        validate, n = self.config.validate, 0
+        while n < limit:
             try:
-                if msg_type == self._codec.JOINT_STATE:  # the 1 kHz topics: read in place
-                    self._codec.decode_joint_state(payload)
-                else:
-                    self._codec.decode(msg_type, payload)
-            except Exception as exc:  # CodecError, or anything the deserialiser raises
-                self._reject(key, f"malformed {msg_type} payload ({exc})")
-                return
-        if not self._writer.has_channel(key):
-            msgdef = self._codec.msgdef_text(msg_type)
-            self._header_types[key] = _has_header(msgdef)
-            spec = self._specs.get(key)
-            meta = {"msg_type": msg_type}
-            if spec is not None:
-                meta.update(rate_hz=str(spec.rate_hz), description=str(spec.description))
-            self._writer.channel_id(key, msg_type, msgdef, meta)
-        stamp_ns = header_stamp_ns(payload) if self._header_types[key] else None
-        self._writer.write(key, payload, t_ns, t_ns if stamp_ns is None else stamp_ns)
-        last = self._last_ns.get(key)
-        if last is not None and t_ns - last > self._gap_ns(key):
-            self.gaps.setdefault(key, []).append([last, t_ns])  # e.g. a node killed and restarted
-        self._last_ns[key] = t_ns
-        with self._lock:
-            self.counts[key].written += 1
+                key, payload, t_ns = popleft()
+            except IndexError:
+                break
+            n += 1
+            topic = topics_get(key) or self._topic(key)
+            topic.seen += 1
+            if topic.msg_type is None:
+                self._reject(key, topic, "unknown topic (not in teleop.bus.topics.TOPICS nor "
+                                         "RecorderConfig.extra_topics)")
+                continue
+            if validate:
+                try:
+                    topic.layout = check_payload(topic.msg_type, payload, topic.layout)
+                except Exception as exc:  # CodecError, or anything the deserialiser raises
+                    self._reject(key, topic, f"malformed {topic.msg_type} payload ({exc})")
+                    continue
+            if not topic.registered:
+                self._register(key, topic)
+            stamp_ns = header_stamp_ns(payload) if topic.has_header else None
+            writer.write(key, payload, t_ns, t_ns if stamp_ns is None else stamp_ns)
+            last = topic.last_ns
+            if last is not None and t_ns - last > topic.gap_ns:
+                self.gaps.setdefault(key, []).append([last, t_ns])  # e.g. a node killed and restarted
+            topic.last_ns = t_ns
+            topic.written += 1
+        return n
+
+    def _register(self, key: str, topic: _Topic) -> None:
+        msgdef = codec.msgdef_text(topic.msg_type)
+        topic.has_header = has_header(msgdef)
+        spec = self._specs.get(key)
+        meta = {"msg_type": topic.msg_type}
+        if spec is not None:
+            meta.update(rate_hz=str(spec.rate_hz), description=str(spec.description))
+        self._writer.channel_id(key, topic.msg_type, msgdef, meta)
+        topic.registered = True
 
     def _gap_ns(self, key: str) -> int:
         """A silence longer than this on ``key`` is a gap: 20 periods of its nominal rate, at
@@ -313,46 +335,46 @@ class Recorder:
     def open_gaps(self, now_ns: int) -> dict[str, list[list[int]]]:
         """``gaps`` plus, for each topic silent since longer than its threshold, the gap up to ``now_ns``."""
         out = {k: [list(g) for g in v] for k, v in self.gaps.items()}
-        for key, last in self._last_ns.items():
-            if now_ns - last > self._gap_ns(key):
-                out.setdefault(key, []).append([last, now_ns])
+        for key, topic in list(self._topics.items()):
+            if topic.last_ns is not None and now_ns - topic.last_ns > topic.gap_ns:
+                out.setdefault(key, []).append([topic.last_ns, now_ns])
         return out
 
     # -- lifecycle ------------------------------------------------------------------------
     def stats(self) -> dict[str, TopicCounts]:
-        """A snapshot of the per-topic counters."""
+        """The per-topic counters: a snapshot while recording (messages still queued are not
+        counted yet), exact once closed."""
         with self._lock:
-            return {k: TopicCounts(**vars(v)) for k, v in sorted(self.counts.items())}
+            return {k: t.counts() for k, t in sorted(self._topics.items())}
 
     @property
     def error(self) -> BaseException | None:
-        """The exception that stopped the writer thread (disk full, ...), else None."""
+        """The exception that stopped the writer (disk full, ...) or intake thread, else None."""
         return self._error
 
     def pending(self) -> int:
         """Messages queued but not yet written."""
-        return self._queue.qsize()
+        return len(self._queue)
 
     def close(self) -> dict[str, TopicCounts]:
         """Stop receiving, write everything queued, store the counters, finish the file."""
         if self._closed:
             return self.stats()
-        self._closed = True
-        self._accepting = False
+        self._closed, self._accepting = True, False
         try:
-            self._subscription.close()
+            self._subscription.close()  # on Zenoh: the intake takes what waits in the channel, then ends
         except Exception:  # the bus may already be closed
             log.debug("recorder: unsubscribe failed", exc_info=True)
-        self._queue.put(_STOP)
+        if hasattr(self, "_intake"):
+            self._intake.join()
+        self._stop.set()
         self._thread.join()
         stats = self.stats()
         try:
             if self._error is None:
                 stop_ns = self._now_ns()
-                self._writer.add_metadata(
-                    RECORDER_STATS_METADATA,
-                    {"stop_log_time_ns": stop_ns, **{k: vars(v) for k, v in stats.items()}},
-                )
+                self._writer.add_metadata(RECORDER_STATS_METADATA, {"stop_log_time_ns": stop_ns,
+                                                                    **{k: vars(v) for k, v in stats.items()}})
                 self._writer.add_metadata(GAPS_METADATA, self.open_gaps(stop_ns))
         finally:
             self._writer.close()
