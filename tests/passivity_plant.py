@@ -15,6 +15,9 @@ a wall at 0.1 rad pushes back ``F = k (q_s - 0.1)+``, sent back the same way and
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,18 +54,23 @@ def arrivals(n: int, delay_steps: np.ndarray, loss: np.ndarray, rng) -> np.ndarr
 
 
 def simulate(controller, inertia_kg_m2, k_wall_nm_rad, gain, delay_ms, loss=0.0, t_s=3.0, seed=0,
-             twoport=None) -> Trace:
+             twoport=None, columns=None) -> Trace:
     """Run ``controller`` (``filter(q, f, dt)``, optionally ``applied``) on the ports given
     by the broadcast parameters. ``twoport``: a ``teleop.passivity_twoport.TwoPortChannel``
-    guarding the channel (then ``controller`` is unused on the force path, see there)."""
+    guarding the channel (then ``controller`` is unused on the force path, see there).
+    ``columns``: simulate only these ports of the broadcast set, with the packet losses they
+    have in the whole set (the same numbers as those columns of the whole run)."""
     inertia, k, g, delay, loss = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in
                                                        (inertia_kg_m2, k_wall_nm_rad, gain, delay_ms, loss)))
     inertia, k, g, loss = (a.ravel().copy() for a in (inertia, k, g, loss))
     round_trip = np.rint(np.asarray(delay).ravel() * 1e-3 / DT_S).astype(int)
-    p, n, h = k.size, int(round(t_s / DT_S)), DT_S / SUBSTEPS
+    n, h = int(round(t_s / DT_S)), DT_S / SUBSTEPS
     rng = np.random.default_rng(seed)
     fwd_delay, back_delay = round_trip // 2, round_trip - round_trip // 2
     to_hand, to_exo = arrivals(n, fwd_delay, loss, rng), arrivals(n, back_delay, loss, rng)
+    if columns is not None:
+        inertia, k, g, to_hand, to_exo = inertia[columns], k[columns], g[columns], to_hand[:, columns], to_exo[:, columns]
+    p = k.size
     cols = np.arange(p)
     q, qd, e_true = np.zeros(p), np.zeros(p), np.zeros(p)
     sent_q, sent_f = np.zeros((n, p)), np.zeros((n, p))
@@ -103,6 +111,34 @@ def simulate(controller, inertia_kg_m2, k_wall_nm_rad, gain, delay_ms, loss=0.0,
         obs = twoport.master if twoport is not None else controller
         out.e_obs_j[i] = getattr(obs, "energy_j", np.zeros(p))
     return out
+
+
+def n_ports(**kwargs) -> int:
+    """How many ports ``simulate(**kwargs)`` runs (the broadcast size of its parameters)."""
+    keys = ("inertia_kg_m2", "k_wall_nm_rad", "gain", "delay_ms", "loss")
+    return int(np.prod(np.broadcast_shapes(*(np.shape(kwargs[key]) for key in keys if key in kwargs))))
+
+
+def _simulate_part(make, name: str, columns: np.ndarray, kwargs: dict) -> Trace:
+    """``simulate`` of ``columns`` with the controller ``make(name, len(columns))`` returns
+    (``(controller, twoport)``): one worker's share of ``simulate_parallel``."""
+    controller, twoport = make(name, columns.size)
+    return simulate(controller, twoport=twoport, columns=columns, **kwargs)
+
+
+def simulate_parallel(make, runs, n_parts: int = 2) -> list[Trace]:
+    """``simulate(*make(name, P), **kwargs)`` for each ``(name, kwargs)`` of ``runs``, the P
+    ports of each cut into ``n_parts`` slices, on two processes (one on a 1-core machine).
+    The ports are independent and a slice keeps its packet losses, so each result is the whole
+    run's to the last bit (``tests/test_passivity_sweep.py`` checks it); ``make`` must be a
+    module-level function."""
+    jobs = [(i, cols) for i, (_, kwargs) in enumerate(runs)
+            for cols in np.array_split(np.arange(n_ports(**kwargs)), n_parts) if cols.size]
+    workers = min(2, os.cpu_count() or 1)
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        traces = list(pool.map(_simulate_part, *zip(*((make, runs[i][0], cols, runs[i][1]) for i, cols in jobs))))
+    return [Trace(*(np.concatenate([getattr(t, f) for (j, _), t in zip(jobs, traces) if j == i], axis=1)
+                    for f in Trace.__dataclass_fields__)) for i in range(len(runs))]
 
 
 class ZeroTorque:

@@ -12,7 +12,16 @@ import pytest
 
 from teleop.passivity import P_TRACE_GROWTH, PassivityConfig, PassivityController, PortResponse
 from teleop.passivity_twoport import TwoPortChannel
-from tests.passivity_plant import DT_S, GAIN, INERTIA_KG_M2, K_WALL_NM_RAD, Q_WALL_RAD, ZeroTorque, simulate
+from tests.passivity_plant import (
+    DT_S,
+    GAIN,
+    INERTIA_KG_M2,
+    K_WALL_NM_RAD,
+    Q_WALL_RAD,
+    ZeroTorque,
+    simulate,
+    simulate_parallel,
+)
 
 SCALES = np.array([0.25, 0.5, 1.0, 2.0, 4.0])
 DELAYS_MS = np.array([0.0, 10.0, 30.0, 60.0, 100.0])
@@ -28,23 +37,30 @@ TWO_PORT_UNDELAYED_WITHIN_RAD, TWO_PORT_UNDELAYED_FRACTION = 0.035, 0.8
 TWO_PORT_DELAYED_WITHIN_RAD, TWO_PORT_DELAYED_FRACTION = 0.13, 0.2
 
 _RUNS: dict = {}
+#: every controller the sweep runs, the costliest first (their parts share the workers best)
+NAMES = ("two-port", "one-port", "one-port, model 1x", "off", "zero")
+
+
+def make_controller(name: str, n: int):
+    """``(controller, twoport)`` of ``name`` on ``n`` ports, as ``simulate`` takes them."""
+    if name == "off":
+        return PassivityController(DT_S, n, PassivityConfig(enabled=False)), None
+    if name == "one-port":
+        return PassivityController(DT_S, n, PassivityConfig()), None
+    if name == "one-port, model 1x":  # the configured mass of the nominal port, wrong 0.25x-4x
+        return PassivityController(DT_S, n, PassivityConfig(port_mass_nm_s_rad=INERTIA_KG_M2 / DT_S)), None
+    if name == "two-port":
+        return None, TwoPortChannel(DT_S, n, PassivityConfig())
+    if name == "zero":
+        return ZeroTorque(), None
+    raise KeyError(name)
 
 
 def run(name: str):
-    """``Trace`` of one controller over the whole grid (cached for the module)."""
-    if name not in _RUNS:
-        n = I_S.size
-        if name == "off":
-            _RUNS[name] = simulate(PassivityController(DT_S, n, PassivityConfig(enabled=False)), **GRID)
-        elif name == "one-port":
-            _RUNS[name] = simulate(PassivityController(DT_S, n, PassivityConfig()), **GRID)
-        elif name == "one-port, model 1x":  # the configured mass of the nominal port, wrong 0.25x-4x
-            config = PassivityConfig(port_mass_nm_s_rad=INERTIA_KG_M2 / DT_S)
-            _RUNS[name] = simulate(PassivityController(DT_S, n, config), **GRID)
-        elif name == "two-port":
-            _RUNS[name] = simulate(None, twoport=TwoPortChannel(DT_S, n, PassivityConfig()), **GRID)
-        elif name == "zero":
-            _RUNS[name] = simulate(ZeroTorque(), **GRID)
+    """``Trace`` of one controller over the whole grid (cached for the module; the first call
+    runs every controller of ``NAMES``, the grid's columns split over the machine's cores)."""
+    if not _RUNS:
+        _RUNS.update(zip(NAMES, simulate_parallel(make_controller, [(name, GRID) for name in NAMES])))
     return _RUNS[name]
 
 
@@ -54,6 +70,21 @@ def felt(trace, reference):
     past = trace.q_rad[-500:].mean(axis=0) - Q_WALL_RAD
     frac = trace.tau_nm[-1000:].mean(axis=0) / reference.tau_nm[-1000:].mean(axis=0)
     return past, frac
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_slice_of_the_ports_is_those_columns_of_the_whole_run(name):
+    """What lets ``run`` split the grid over processes: the ports are independent and a
+    slice keeps its packet losses, so each slice is its columns of the whole run, bit for bit."""
+    grid = {key: (v[::23] if np.ndim(v) else v) for key, v in GRID.items()}  # 17 cases: every scale, delay, loss
+    controller, twoport = make_controller(name, 17)
+    whole = simulate(controller, twoport=twoport, t_s=0.5, **grid)
+    for cols in (np.arange(8), np.arange(8, 17)):
+        controller, twoport = make_controller(name, cols.size)
+        part = simulate(controller, twoport=twoport, t_s=0.5, columns=cols, **grid)
+        for field in ("q_rad", "tau_nm", "f_wall_nm", "e_true_j", "e_obs_j"):
+            np.testing.assert_array_equal(getattr(part, field), getattr(whole, field)[:, cols], err_msg=field)
+    assert np.ptp(whole.q_rad[-1]) > 0 and (name == "zero" or np.abs(whole.tau_nm).max() > 0)  # cases differ
 
 
 @pytest.mark.parametrize("name", ["one-port", "one-port, model 1x", "two-port"])
@@ -130,15 +161,18 @@ def test_walls_held_for_20s_stay_passive_and_felt():
     """Long runs (20 s; the 100 ms, 20 % loss walls, stiffness >= 1x, every inertia): before the
     covariance bound the 1x port on the 4x wall delivered -5.8 mJ at 13.9 s and let the finger
     through; now both controllers stay above -1 mJ and the finger stays near where it was at 3 s."""
-    one = PassivityController(DT_S, 1, PassivityConfig())
-    assert simulate(one, INERTIA_KG_M2, 4 * K_WALL_NM_RAD, GAIN, 100.0, 0.2, t_s=16.0).e_true_j.min() >= -1e-3
     i_s, k_s = (a.ravel() for a in np.meshgrid(SCALES[::2], [1.0, 4.0], indexing="ij"))
     grid = dict(inertia_kg_m2=INERTIA_KG_M2 * i_s, k_wall_nm_rad=K_WALL_NM_RAD * k_s, gain=GAIN, delay_ms=100.0,
                 loss=0.2, t_s=20.0)
+    single = dict(inertia_kg_m2=INERTIA_KG_M2, k_wall_nm_rad=4 * K_WALL_NM_RAD, gain=GAIN, delay_ms=100.0, loss=0.2,
+                  t_s=16.0)
+    # three whole runs over two processes (6 ports: slicing them would only repeat the plant's per-step cost)
+    two_grid, one_grid, one = simulate_parallel(make_controller, [("two-port", grid), ("one-port", grid),
+                                                                  ("one-port", single)], n_parts=1)
+    assert one.e_true_j.min() >= -1e-3
     # both creep a little (measured at most 0.03 rad in 17 s: with a budget near 0, force
     # reduction's cautious prediction holds a little less than the operator pushes)
-    for tr, creep_rad in ((simulate(PassivityController(DT_S, i_s.size, PassivityConfig()), **grid), 0.04),
-                          (simulate(None, twoport=TwoPortChannel(DT_S, i_s.size, PassivityConfig()), **grid), 0.04)):
+    for tr, creep_rad in ((one_grid, 0.04), (two_grid, 0.04)):
         assert tr.e_true_j.min() >= -1e-3, tr.e_true_j.min()
         at_3s, at_20s = (tr.q_rad[t - 500:t].mean(axis=0) - Q_WALL_RAD for t in (3000, 20000))
         assert np.all(at_20s < 0.15) and np.all(at_20s - at_3s < creep_rad), (at_3s, at_20s)

@@ -1,6 +1,9 @@
 """Self-collision geometry and the synergy-space IK, checked against independent computations:
 MuJoCo's own contacts, finite differences, and a general NLP (scipy SLSQP) on the same problem."""
 
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+
 import mujoco
 import numpy as np
 import pytest
@@ -149,10 +152,23 @@ def _slsqp(space, collision, margin_m, s_target, starts):
     return best, best is not None
 
 
+def _slsqp_many(space, margin_m, targets, starts):
+    """``_slsqp`` of each target with its starts, on a ``SelfCollision`` of this process."""
+    collision = SelfCollision()
+    return [_slsqp(space, collision, margin_m, s_t, near) for s_t, near in zip(targets, starts)]
+
+
 @pytest.mark.slow
 def test_500_colliding_targets_are_corrected_no_worse_than_slsqp(space, collision, ik):
     targets = colliding_targets(space, collision, N_TARGETS, seed=0)
-    results = [ik.solve(s) for s in targets]
+    anchors = ik.anchors()
+    starts = [anchors[np.argsort(np.linalg.norm(anchors - s_t, axis=1))[: ik.config.n_restarts]] for s_t in targets]
+    # the SLSQP references (nine tenths of the work) in two processes while this one runs the IK
+    chunks = np.array_split(np.arange(N_TARGETS), 4)
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        refs = [pool.submit(_slsqp_many, space, ik.config.margin_m, targets[c], [starts[i] for i in c]) for c in chunks]
+        results = [ik.solve(s) for s in targets]
+        refs = [r for f in refs for r in f.result()]
     S = np.array([r.s for r in results])
     assert all(r.converged for r in results), sum(not r.converged for r in results)
     # penetration checked by MuJoCo on the model with the new geometry
@@ -163,10 +179,8 @@ def test_500_colliding_targets_are_corrected_no_worse_than_slsqp(space, collisio
     assert np.all(before < 0.0)  # the targets really collide, MuJoCo agrees
     ours = np.linalg.norm(S - targets, axis=1)
     assert np.all(ours > 0.0)
-    worse, anchors = [], ik.anchors()
-    for s_t, e in zip(targets, ours):
-        near = anchors[np.argsort(np.linalg.norm(anchors - s_t, axis=1))[: ik.config.n_restarts]]
-        ref, feasible = _slsqp(space, collision, ik.config.margin_m, s_t, near)
+    worse = []
+    for s_t, e, (ref, feasible) in zip(targets, ours, refs):
         if feasible:
             worse.append(e - np.linalg.norm(ref - s_t))
     assert len(worse) >= 0.95 * N_TARGETS, f"SLSQP found a feasible reference for only {len(worse)}"
