@@ -92,6 +92,17 @@ def test_quick_experiment_end_to_end_then_infer(tmp_path):
     assert set(trials[1]["outcomes"]) == {"learned"}
     held = [t for t in trials if t["outcomes"]["learned"]["success"]]
     assert all(0.0 < t["outcomes"]["learned"]["margin_n"] <= 30.0 for t in held)  # the margin was measured
+    # exograsp infer on a view of a novel sphere with the saved model, and on a missing model:
+    # started now, they run beside the serial trials below and are judged after them
+    from exograsp.experiment.train import observe
+    from sim_backend.depth_camera import DepthCamera
+    from sim_backend.objects import make_sphere
+
+    cloud = observe(make_sphere(0.045), DepthCamera(), (0.01, 0.02), 0.3, random_state=1)
+    np.save(tmp_path / "view.npy", cloud)
+    inf, bad = (subprocess.Popen([sys.executable, "-m", "exograsp", "infer", str(tmp_path / "view.npy"), "--model",
+                                  str(model), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                for model, extra in ((out / "models" / "sphere", ["--json"]), (tmp_path / "nope", [])))
     # the same trials in this process, one at a time: the results do not depend on --jobs
     import shutil
 
@@ -110,19 +121,10 @@ def test_quick_experiment_end_to_end_then_infer(tmp_path):
                                                                  s.outcomes[v]["lift_m"]), v
     report = (out / "report.md").read_text()
     assert "Lift success" in report and "paper" in report and (out / "synergy_variance.png").stat().st_size > 1000
-    # exograsp infer on a view of a novel sphere with the saved model
-    from exograsp.experiment.train import observe
-    from sim_backend.depth_camera import DepthCamera
-    from sim_backend.objects import make_sphere
-
-    cloud = observe(make_sphere(0.045), DepthCamera(), (0.01, 0.02), 0.3, random_state=1)
-    np.save(tmp_path / "view.npy", cloud)
-    inf = subprocess.run([sys.executable, "-m", "exograsp", "infer", str(tmp_path / "view.npy"), "--model",
-                          str(out / "models" / "sphere"), "--json"], capture_output=True, text=True, env=env, timeout=300)
-    assert inf.returncode == 0, inf.stderr[-2000:]
-    plan = json.loads(inf.stdout.strip().splitlines()[-1])
+    inf_out, inf_err = inf.communicate(timeout=300)
+    assert inf.returncode == 0, inf_err[-2000:]
+    plan = json.loads(inf_out.strip().splitlines()[-1])
     assert len(plan["channel_targets_rad"]) == 9 and len(plan["wrist_pos_m"]) == 3
     assert abs(plan["t_m"][0] - 0.01) < 0.02 and abs(plan["t_m"][1] - 0.02) < 0.02  # found where the sphere is
-    bad = subprocess.run([sys.executable, "-m", "exograsp", "infer", str(tmp_path / "view.npy"), "--model",
-                          str(tmp_path / "nope")], capture_output=True, text=True, env=env, timeout=300)
-    assert bad.returncode == 2 and "nope" in bad.stderr
+    _, bad_err = bad.communicate(timeout=300)
+    assert bad.returncode == 2 and "nope" in bad_err
