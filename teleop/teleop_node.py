@@ -327,7 +327,6 @@ class TeleopNode(Node):
         if self._status_t0 is not None and now_s > self._status_t0:
             rate_hz = round((self.cycles - self._status_cycles0) / (now_s - self._status_t0), 2)
         self._status_t0, self._status_cycles0 = now_s, self.cycles
-        compute_ms = np.fromiter(self._compute_s, float, len(self._compute_s)) * 1e3
         watchdogs = {}
         for inbox in (self.exo, self.hand):
             age_s = inbox.watchdog.age_s()
@@ -344,9 +343,10 @@ class TeleopNode(Node):
             "rate_hz": rate_hz,
             "target_rate_hz": self.config.rate_hz,
             "overruns": self.overruns,
-            "compute_ms": {"mean": round(float(compute_ms.mean()), 4), "max": round(float(compute_ms.max()), 4)},
+            "compute_ms": {"mean": round(1e3 * sum(self._compute_s) / len(self._compute_s), 4),  # (in Python:
+                           "max": round(1e3 * max(self._compute_s), 4)},  # a status runs inside a 1 kHz cycle)
             "latency_ms": _percentiles_ms(self._latency_window),
-            "latency_samples_ms": [round(s * 1e3, 4) for s in self._latency_new],
+            "latency_samples_ms": np.round(np.array(self._latency_new) * 1e3, 4).tolist(),
             "watchdogs": watchdogs,
             "hand_command": self.hand_command_state,
             "feedback": feedback,
