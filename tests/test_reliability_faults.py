@@ -167,15 +167,14 @@ def test_10x_load_on_bus_and_recorder_is_survived_every_loss_counted_and_the_loo
     """``benchmarks/load_10x.py`` for 60 s, as the issue asks: 10x the session's message rate
     through the bus and the recorder next to a 1 kHz sim hand node, all scheduled as
     'exograsp session' schedules them. The loop keeps its deadline: no period longer than
-    10 ms and under 3 % of its cycles started late — or, where even the unloaded loop starts more
-    late on this machine (a slow moment of the 2 shared cores: 12-23 evening the plain session's
-    hand loop was at 6-9 % for any commit), under 3 points more than a 30 s 1x run right after.
-    (The issue's 1 % is the benchmark's figure,
-    docs/reliability.md: on an idle 2-core machine 60 s runs gave 0.30 % and up to ~1.3 %, 30 s
-    runs 1.0-3.0 %; the suite judges what no healthy run exceeds: without SCHED_FIFO the node
-    had 36.5 % and 70 ms periods.) Where the system refuses SCHED_FIFO the bound is not
-    asserted (skipped, saying so): a 1 kHz Python loop under the normal scheduler of a busy
-    2-core machine cannot keep it."""
+    10 ms and, the issue's figure, under 1 % of its cycles started late — or, where even the
+    unloaded loop starts more late on this machine (a slow moment of the 2 shared cores: on
+    12-23 evening the plain session's hand loop was at 6-9 % for any commit), under 1 point more
+    than a 30 s 1x run right after. (docs/reliability.md: 0.02 and 0.08 % in 60 s runs on the
+    idle machine of 12-24, since the hand cycle and the recorder got cheaper; 0.12-1.17 %
+    before; without SCHED_FIFO the node had 36.5 % and 70 ms periods.) Where the system refuses
+    SCHED_FIFO the bound is not asserted (skipped, saying so): a 1 kHz Python loop under the
+    normal scheduler of a busy 2-core machine cannot keep it."""
     seconds = 60.0
     result = _load_10x_run(seconds)
     h = result["hand_node"]
@@ -183,6 +182,6 @@ def test_10x_load_on_bus_and_recorder_is_survived_every_loss_counted_and_the_loo
         pytest.skip(f"no SCHED_FIFO for the hand node here ({result['scheduling']['hand_warnings'][0]}): "
                     f"overruns {100 * h['overrun_fraction']:.2f} % not judged")
     assert h["max_period_s"] < 0.010, (h, result["scheduling"])
-    if h["overrun_fraction"] >= 0.03:  # is it the load, or this machine's loop even without it?
+    if h["overrun_fraction"] >= 0.01:  # is it the load, or this machine's loop even without it?
         quiet = _load_10x_run(30.0, scale=1.0)["hand_node"]
-        assert h["overrun_fraction"] < quiet["overrun_fraction"] + 0.03, (h, quiet, result["scheduling"])
+        assert h["overrun_fraction"] < quiet["overrun_fraction"] + 0.01, (h, quiet, result["scheduling"])
