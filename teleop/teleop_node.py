@@ -84,6 +84,8 @@ class TeleopNodeConfig:
     - ``overrun_factor``: a cycle that starts more than this many periods after the
       previous one counts as an overrun (1.5).
     - ``latency_window``: samples kept for the latency percentiles (1000).
+    - ``force_wait_s``: at a period up to this (1 ms: 1 kHz) the force path waits a cycle rather
+      than run in the one that maps a new exo sample (the two heaviest parts of a cycle; 0: never).
     """
 
     rate_hz: float = 100.0
@@ -99,6 +101,7 @@ class TeleopNodeConfig:
     feedback_ramp_s: float = 1.0
     overrun_factor: float = 1.5
     latency_window: int = 1000
+    force_wait_s: float = 0.001
 
     def __post_init__(self) -> None:
         if not (0 < self.rate_hz <= 1000):
@@ -170,6 +173,7 @@ class TeleopNode(Node):
         self.feedback = JointStatePublisher(bus, topics.FEEDBACK, uhex.JOINT_FULL_NAMES)
         self.rendering = JointStatePublisher(bus, topics.RENDERING, uhex.ACTUATOR_FULL_NAMES)
         self._monitor_every = c.monitor_every
+        self._waits = self.period_s <= c.force_wait_s + 1e-12
         #: (exo sequence, hand sequence, fade-in factor) of the force path's last result.
         self._force_key: tuple | None = None
         self._force_out = None
@@ -218,6 +222,7 @@ class TeleopNode(Node):
                 self._fresh_since_s = now_s
                 if self.last_safe_target_rad is None:
                     self._start_from_hand_position()
+            new_exo = exo_seq != self._last_exo_seq  # (this cycle maps it)
             target = self.laws.hand_command(q14_rad, dt_s, key=exo_seq)
             self.last_safe_target_rad = target
             self.hand_command_state = "tracking"
@@ -240,8 +245,8 @@ class TeleopNode(Node):
         if fresh and self.config.feedback:
             current_a, _, hand_seq = self.hand.latest
             key = (exo_seq, hand_seq, self._ramp(now_s))
-            if key == self._force_key:
-                out = self._force_out
+            if key == self._force_key or (new_exo and self._waits and self._force_out is not None):
+                out = self._force_out  # (the same inputs, or waiting a cycle: force_wait_s)
             else:
                 try:
                     out = self._reflect(q14_rad, current_a, key[2])
@@ -253,7 +258,7 @@ class TeleopNode(Node):
             if self.config.feedback_delay_s > 0:
                 out = self._delayed(now_s, out)
         else:
-            out = (self._zero14, self._zero5, self._zero5)
+            out, self._force_key, self._force_out = (self._zero14, self._zero5, self._zero5), None, None
             self._delay_line.clear()
             self._delay_out = out
         lost = self.config.feedback_loss > 0 and self._loss_rng.random() < self.config.feedback_loss

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from hardware import svh, uhex
+from hardware.clock import SimClock
 from teleop.bus import LocalBus, codec, topics
 from teleop.errors import CodecError, TeleopConfigError
 from teleop.nodes.node import JointStatePublisher
-from teleop.teleop_node import TeleopNodeConfig
+from teleop.teleop_node import TeleopNode, TeleopNodeConfig
 from tests import teleop_reference as ref
 
 
@@ -87,7 +88,7 @@ def test_optimised_cycle_gives_the_reference_outputs():
     """Equal (to the last bit, up to BLAS rounding) to the node before its optimisation on the same inputs
     (start-up, feedback fade-in, an 80 ms exo gap: watchdog, hold, zero feedback, recovery)."""
     want = dict(np.load(ref.DATA / "teleop_reference.npz"))
-    got = ref.outputs()
+    got = ref.outputs(_never_waits)
     for key, value in want.items():
         # to the last bit in a fresh process; BLAS may round the last bit differently once other
         # work has set its thread count (seen in the full suite): 1e-13 relative still fails any change
@@ -99,6 +100,41 @@ def test_optimised_cycle_gives_the_reference_outputs():
     # 50 ms timeout after the last sample before the gap to the first sample after it (5 ms later)
     assert zero[0] == 0 and zero.size >= 30
     assert np.all((zero[1:] >= 1000 * (ref.GAP_S[0] + 0.05) - 1) & (zero[1:] <= 1000 * ref.GAP_S[1] + 6))
+
+
+def _never_waits(bus, clock):
+    return ref.make_node(bus, clock, force_wait_s=0.0)
+
+
+def test_at_1_khz_the_force_path_waits_a_cycle_off_the_cycle_that_maps_an_exo_sample():
+    """With the default ``force_wait_s`` a 1 kHz node never maps a new exo sample and runs the
+    force path in one cycle (but the first after a (re)start, when it has no torques to keep): the torques of such a cycle are the previous cycle's and the
+    next cycle has the ones the node without waiting had (a lag of one cycle, nothing else);
+    the hand targets are untouched. At 100 Hz nothing waits (a cycle there is 10 ms)."""
+    want = ref.outputs(_never_waits)
+    ran: dict[str, list[int]] = {"map": [], "force": []}
+
+    def spied(bus, clock):
+        node = ref.make_node(bus, clock)
+        reflect, mapping = node._reflect, node.laws.mapping.map
+        node._reflect = lambda *a: (ran["force"].append(node.cycles), reflect(*a))[1]
+        node.laws.mapping.map = lambda *a: (ran["map"].append(node.cycles), mapping(*a))[1]
+        return node
+
+    got = ref.outputs(spied)
+    np.testing.assert_array_equal(got["hand_target_rad"], want["hand_target_rad"])
+    both = sorted(set(ran["map"]) & set(ran["force"]))  # only at (re)start: nothing to keep for a cycle
+    assert ran["map"] and ran["force"] and len(both) == 2 and both[0] == 1
+    assert 1000 * ref.GAP_S[1] < both[1] < 1000 * ref.GAP_S[1] + 10, both
+    tau, tau0 = got["tau_actuator_nm"], want["tau_actuator_nm"]
+    same = np.all(tau == tau0, axis=1)
+    lagged = np.r_[False, np.all(tau[1:] == tau0[:-1], axis=1)]
+    assert np.all(same | lagged)
+    waited = np.flatnonzero(~same)  # cycles whose torques differ: each one right after an exo sample ...
+    mapped = np.asarray(ran["map"]) - 1  # (node.cycles counts from 1)
+    assert 50 < waited.size <= len(mapped) and np.isin(waited, mapped).all()
+    assert np.all(same[waited + 1])  # ... and the next cycle has them
+    assert not TeleopNode(LocalBus(), SimClock(), TeleopNodeConfig(rate_hz=100.0))._waits
 
 
 def _both(payload: bytes):
