@@ -65,8 +65,8 @@ log = logging.getLogger(__name__)
 class TeleopNodeConfig:
     """Teleop node settings (defaults documented per field).
 
-    - ``rate_hz``: loop rate (100 Hz, the paper's teleoperation module; ≤ 1000: 1 kHz does
-      not yet hold its rate on two shared cores, see docs/session.md).
+    - ``rate_hz``: loop rate (100 Hz, the paper's teleoperation module; ≤ 1000: 1 kHz holds
+      on two idle cores, not on busy ones, see docs/session.md).
     - ``exo_timeout_s`` / ``hand_timeout_s``: watchdog timeouts of the two input streams
       (50 ms = 10 periods of the 200 Hz state topics).
     - ``status_rate_hz``: STATUS rate (10 Hz).
