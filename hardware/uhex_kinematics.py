@@ -91,7 +91,6 @@ def _closure_newton(k, phi, psi, q1, q2, rtol):
     return False, phi, psi, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
 
 
-
 @numba.njit("i8(f8[:, :], f8[:, :, :, :], f8[:, :], f8[:, :], f8[:], f8[:], i8[:, :], f8[:, :], f8[:, :], f8[:])", cache=True)
 def _solve_fingers(consts, grid, lo, span, crank0, q14, driven, last, jac, theta):
     """Every finger's closure at the joints ``q14`` (14,), as ``FingerLinkage._solve2`` does
@@ -122,6 +121,7 @@ def _solve_fingers(consts, grid, lo, span, crank0, q14, driven, last, jac, theta
         jac[i, driven[i, 0]], jac[i, driven[i, 1]] = row[4], row[5]
         theta[i] = -(row[2] - crank0[i])
     return -1
+
 
 @dataclass(frozen=True)
 class LinkagePose:

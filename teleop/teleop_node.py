@@ -235,7 +235,7 @@ class TeleopNode(Node):
             target = None
         if target is not None:
             self.hand_commands.put(now_s, position=target)
-            if fresh and exo_seq != self._last_exo_seq:
+            if fresh and new_exo:
                 self._last_exo_seq = exo_seq
                 latency_s = self.clock.now_s() - exo_stamp_s
                 self._latency_new.append(latency_s)
