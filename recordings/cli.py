@@ -15,6 +15,12 @@ from pathlib import Path
 from recordings.play import add_play_parser
 from recordings.rewrite import add_rewrite_parsers
 
+#: ``exograsp record`` hands the GIL over every 0.2 ms (CPython's default: 5 ms): the intake
+#: thread stamps each sample's receive time as it wakes, and the writer thread's Python would
+#: otherwise delay that stamp by up to the whole interval (longest error of a played file's
+#: timing 8.3-8.6 -> 3.2-4.9 ms, ``benchmarks/play_timing.py --cases record``).
+INTAKE_SWITCH_INTERVAL_S = 2e-4
+
 
 def _handler(func):
     @functools.wraps(func)
@@ -181,6 +187,7 @@ def _record(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    sys.setswitchinterval(INTAKE_SWITCH_INTERVAL_S)
     with ZenohBus(bus_config_from_args(args, identity="recorder")) as bus:
         recorder = Recorder(bus, path, metadata, urdf=args.urdf, session_id=session_id,
                             config=config, force=args.force)
