@@ -104,8 +104,8 @@ def run_load(seconds: float, scale: float, out_dir: Path, hand_fifo: int = Proce
     recorder = _start(["record", "--out", str(out_dir), "--session-id", "load", "--listen", endpoint,
                        "--flush-period", "0.25"], "recording to", preexec=scheduling(recorder_nice, None))
     bus = ZenohBus(BusConfig(connect=(endpoint,)))
-    hand = _start(["node", "hand", "--driver", "sim", "--connect", endpoint, "--listen", "tcp/127.0.0.1:0"], '"ready"',
-                  bus, "hand", preexec=scheduling(0, None, hand_fifo))
+    hand = _start(["node", "hand", "--driver", "sim", "--connect", endpoint, "--listen", "tcp/127.0.0.1:0",
+                   "--loop-fifo-priority", str(hand_fifo)], '"ready"', bus, "hand")
     if generator_nice:
         os.nice(generator_nice)
     try:

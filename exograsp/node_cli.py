@@ -61,6 +61,11 @@ def register(subparsers) -> None:
         sp.add_argument("--wait-ack", action="store_true",
                         help="start the loop only once acknowledged on exograsp/session/control "
                              "('exograsp session' starts its nodes so, after its recorder hears them)")
+        sp.add_argument("--loop-fifo-priority", type=fifo_priority, default=0, metavar="N",
+                        help="run the loop thread under the real-time SCHED_FIFO policy at priority N (1-99) from "
+                             "when the loop starts; start-up (loading models, opening the bus) and every other thread stay "
+                             "at the normal policy ('exograsp session' passes process.*_fifo_priority; needs root "
+                             "or CAP_SYS_NICE, else a warning and the normal policy; default 0: normal)")
         g = sp.add_argument_group("bus (shorthands for --set bus.connect/bus.listen/bus.secure)")
         g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                        help="connect to a peer or router, e.g. tcp/192.168.1.10:7447 (repeatable)")
@@ -150,16 +155,39 @@ def low_level_gil_switch(interval_s: float = 2e-4) -> None:
 HELPER_NICE = -10
 
 
+def fifo_priority(text: str) -> int:
+    """``--loop-fifo-priority``: an integer 0-99 (0: the normal policy)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"expected an integer 0-99 (0: the normal policy), got {text!r}")
+    return value
+
+
+def loop_real_time(priority: int) -> bool:
+    """Put the calling thread (the loop's) under ``SCHED_FIFO`` ``priority``; False, with a
+    warning on stderr, where the system refuses it (the loop then runs at the normal policy)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # 0: the calling thread
+    except OSError as exc:
+        print(f"warning: cannot raise the priority of the loop thread to SCHED_FIFO {priority}: {exc}",
+              file=sys.stderr, flush=True)
+        return False
+    return True
+
+
 def helper_threads_off_the_loop() -> int:
-    """Move every other thread of this real-time process (Zenoh's, created at ``zenoh.open``,
-    which inherit the loop's policy, priority and CPU) off the loop's way: onto any CPU (a
-    session pins a 1 kHz node to one, where they would queue behind the loop) and, when the
-    loop runs under a real-time policy, to the normal policy at niceness ``HELPER_NICE``. At
-    the loop's own priority a thread taking in a message flood runs to the end before the
-    loop gets its CPU back; at any real-time priority a flood makes it use the kernel's
-    real-time budget (95 % of each CPU) and the throttling then stalls the loop too. Niced,
-    it still wins the CPU against normal processes quickly (while it holds a lock the loop's
-    next ``put`` needs). Returns how many threads were changed."""
+    """Move every other thread of this real-time process (Zenoh's, created at ``zenoh.open``)
+    off the loop's way: onto any CPU (a session pins a 1 kHz node to one, where they would
+    queue behind the loop) and, when the loop runs under a real-time policy, to the normal
+    policy at niceness ``HELPER_NICE`` (threads of a process started under ``SCHED_FIFO``
+    inherit it). At the loop's own priority a thread taking in a message flood runs to the
+    end before the loop gets its CPU back; at any real-time priority a flood makes it use the
+    kernel's real-time budget (95 % of each CPU) and the throttling then stalls the loop too.
+    Niced, it still wins the CPU against normal processes quickly (while it holds a lock the
+    loop's next ``put`` needs). Returns how many threads were changed."""
     me, changed = threading.get_native_id(), 0
     real_time = _real_time_scheduled()
     everywhere = set(range(os.cpu_count() or 1))
@@ -172,7 +200,8 @@ def helper_threads_off_the_loop() -> int:
             if unpin:
                 os.sched_setaffinity(tid, everywhere)
                 touched = True
-            if real_time and os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR):
+            if real_time and (os.sched_getscheduler(tid) != os.SCHED_OTHER
+                              or os.getpriority(os.PRIO_PROCESS, tid) != HELPER_NICE):
                 os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
                 os.setpriority(os.PRIO_PROCESS, tid, HELPER_NICE)
                 touched = True
@@ -198,7 +227,7 @@ def run_node(args) -> int:
     try:
         spec = load_spec(args.spec, [*node_sets(args), *bus_sets(args), *args.sets])
         names = (name, "teleop") if getattr(args, "with_teleop", False) else (name,)
-        return _serve(names, spec, args.duration, args.wait_ack, getattr(args, "ack", ()))
+        return _serve(names, spec, args.duration, args.wait_ack, getattr(args, "ack", ()), args.loop_fifo_priority)
     except (TeleopError, HardwareError, ValueError, ImportError) as exc:
         print(f"exograsp node {name}: error: {exc}", file=sys.stderr)
         return 2
@@ -232,10 +261,11 @@ def acknowledge(bus, me: str, names: tuple[str, ...], timeout_s: float, sim_exo:
 
 
 def _serve(names: tuple[str, ...], spec, duration_s: float | None, wait_ack: bool = False,
-           ack: tuple[str, ...] = ()) -> int:
+           ack: tuple[str, ...] = (), loop_fifo_priority: int = 0) -> int:
     """Build the nodes ``names`` (one, or the exo and the teleop node) and step them in one
     real-time loop, in that order, until stopped; one summary line per node. With ``ack``
-    (node names) this process acknowledges them as a session would (``acknowledge``)."""
+    (node names) this process acknowledges them as a session would (``acknowledge``); with
+    ``loop_fifo_priority`` > 0 the loop thread goes ``SCHED_FIFO`` when the loop starts."""
     from exograsp.build import build_nodes
     from hardware.clock import WallClock
     from teleop.bus import ZenohBus
@@ -265,6 +295,8 @@ def _serve(names: tuple[str, ...], spec, duration_s: float | None, wait_ack: boo
                 while wait_ack and not (all(a.acked.wait(0.1) for a in announcers) or stop.is_set()):
                     pass
                 print(json.dumps({"node": label, "event": "ready"}), flush=True)
+                if loop_fifo_priority > 0 and loop_real_time(loop_fifo_priority):
+                    clock.spin_s = 0.0  # a SCHED_FIFO thread wakes on time (hardware.clock.WallClock)
                 log.info("node %s: %d helper threads below the loop", label, helper_threads_off_the_loop())
                 stats = run_realtime(nodes, stop, duration_s=duration_s, clock=clock, on_cycle=built.on_cycle)
             finally:

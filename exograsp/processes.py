@@ -27,10 +27,12 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
-def scheduling(increment: int, cpu: int | None, fifo_priority: int = 0):
-    """``preexec_fn`` that changes the child's niceness, pins it to ``cpu`` and, with
-    ``fifo_priority`` > 0, gives it the real-time ``SCHED_FIFO`` policy (warnings on its
-    stderr if refused; the kernel's RT throttling keeps 5 % of each CPU for the rest)."""
+def scheduling(increment: int, cpu: int | None):
+    """``preexec_fn`` that changes the child's niceness and pins it to ``cpu`` (a warning on
+    its stderr if refused). A node's real-time policy is not set here but by the node itself
+    when its loop starts (``exograsp node --loop-fifo-priority``): a process started under
+    ``SCHED_FIFO`` would run its whole start-up (imports, models, the bus) above every other
+    process's threads, and starved the recorder's for ~0.13 s twice at a session's start."""
 
     def apply() -> None:
         try:
@@ -38,12 +40,10 @@ def scheduling(increment: int, cpu: int | None, fifo_priority: int = 0):
                 os.nice(increment)
             if cpu is not None:
                 os.sched_setaffinity(0, {cpu % os.cpu_count()})
-            if fifo_priority > 0:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo_priority))
         except OSError as exc:
             print(f"warning: cannot raise the priority or pin the process: {exc}", file=sys.stderr)
 
-    return apply if increment or cpu is not None or fifo_priority > 0 else None
+    return apply if increment or cpu is not None else None
 
 
 class Child:
@@ -51,8 +51,7 @@ class Child:
     JSON line (``"event": "stopped"``) is kept in ``summary``, and in ``summaries`` under its
     ``"node"`` (a process running two nodes prints one line each)."""
 
-    def __init__(self, name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu: int | None = None,
-                 fifo_priority: int = 0) -> None:
+    def __init__(self, name: str, argv: list[str], log_dir: Path, nice: int = 0, cpu: int | None = None) -> None:
         self.name, self.argv = name, argv
         self.summary: dict | None = None
         self.summaries: dict[str, dict] = {}
@@ -60,7 +59,7 @@ class Child:
         self.log_path = log_dir / f"{name}.log"
         self._log = open(self.log_path, "w")
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self._log, text=True,
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=scheduling(nice, cpu, fifo_priority))
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=scheduling(nice, cpu))
         self._reader = threading.Thread(target=self._read, name=f"{name}-stdout", daemon=True)
         self._reader.start()
 

@@ -160,12 +160,10 @@ class RealtimeSession:
     def _spawn(self, name: str, spec_path: Path, argv: list[str] | None = None) -> Child:
         p, low = self.spec.process, ("exo", "hand")
         cpu = p.low_level_cpus[low.index(name)] if name in low and len(p.low_level_cpus) == 2 else None
-        fifo = {"exo": p.low_level_fifo_priority, "hand": p.low_level_fifo_priority,
-                "teleop": p.teleop_fifo_priority}.get(name, 0)
         argv = argv or [*self._exograsp, "node", "exo" if name == "calibration" else name, "--spec", str(spec_path),
-                        "--wait-ack", *self._child_sets, *(["--with-teleop"] if "teleop" in self.hosted(name)[1:] else [])]
-        child = Child(name, argv, self.paths.logs, nice=p.low_level_nice if name in low else 0, cpu=cpu,
-                      fifo_priority=fifo)
+                        "--wait-ack", *self._child_sets, *(["--with-teleop"] if "teleop" in self.hosted(name)[1:] else []),
+                        *self._loop_fifo_args(name)]
+        child = Child(name, argv, self.paths.logs, nice=p.low_level_nice if name in low else 0, cpu=cpu)
         self.children[name] = child
         return child
 
@@ -178,9 +176,18 @@ class RealtimeSession:
         old.log_path.rename(old.log_path.with_name(f"{name}.{n}.log"))
         return self._spawn(name, self.paths.spec, argv=old.argv)
 
+    def _loop_fifo_args(self, name: str) -> list[str]:
+        """``--loop-fifo-priority N`` for node process ``name`` (the spec's ``process.*_fifo_priority``;
+        none for the calibration run): its loop thread goes real-time once the node is built."""
+        p = self.spec.process
+        fifo = {"exo": p.low_level_fifo_priority, "hand": p.low_level_fifo_priority,
+                "teleop": p.teleop_fifo_priority}.get(name, 0)
+        return ["--loop-fifo-priority", str(fifo)] if fifo > 0 else []
+
     def rejoin_command(self, name: str) -> str:
         """The command line that starts node ``name`` by hand so that it rejoins this session."""
-        return f"exograsp node {name} --spec {self.paths.spec} --connect {self._hub}"
+        return " ".join([f"exograsp node {name} --spec {self.paths.spec} --connect {self._hub}",
+                         *self._loop_fifo_args(name)])
 
     def host(self, name: str) -> str:
         """The child process that runs node ``name``: the teleop node runs in the exo's

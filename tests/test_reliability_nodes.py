@@ -8,6 +8,7 @@ import select
 import signal
 import socket
 import subprocess
+import threading
 import sys
 import time
 
@@ -91,10 +92,10 @@ def _hand_node_under(flood_hz: float, duration_s: float = 2.5, key: str = topics
 
     endpoint = _free_endpoint()
     proc = subprocess.Popen([sys.executable, "-m", "exograsp", "node", "hand", "--driver", "sim",
-                             "--listen", endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             "--listen", endpoint, "--loop-fifo-priority", str(ProcessSpec.low_level_fifo_priority)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                            preexec_fn=scheduling(ProcessSpec.low_level_nice, ProcessSpec.low_level_cpus[1],
-                                                  ProcessSpec.low_level_fifo_priority))
+                            preexec_fn=scheduling(ProcessSpec.low_level_nice, ProcessSpec.low_level_cpus[1]))
     sent = 0
     try:
         conf = zenoh.Config()
@@ -209,7 +210,8 @@ before = priorities()
 changed = helper_threads_off_the_loop()
 after = priorities()
 me = threading.get_native_id()
-print(json.dumps([sum(p[:2] == (os.SCHED_FIFO, 10) for p in before.values()), changed, after[me][:2] == (os.SCHED_FIFO, 10),
+print(json.dumps([sum(p[:2] == (os.SCHED_FIFO, 10) for p in before.values()), len(before), changed,
+                  after[me][:2] == (os.SCHED_FIFO, 10),
                   sorted({p for tid, p in after.items() if tid != me})]))
 session.close()
 """
@@ -227,7 +229,63 @@ def test_a_real_time_node_keeps_its_priority_for_its_loop_thread_only():
         pytest.skip("this system refuses SCHED_FIFO (CAP_SYS_NICE or 'ulimit -r' needed)")
     proc = subprocess.run([sys.executable, "-c", _LOOP_THREAD_ONLY], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
-    at_10_before, changed, main_kept, others_after = json.loads(proc.stdout)
-    assert at_10_before >= 3 and changed == at_10_before - 1  # Zenoh's threads and ours, all but the loop's
-    assert main_kept is True and [os.SCHED_OTHER, 0, HELPER_NICE] in others_after
-    assert all(p[0] == os.SCHED_OTHER for p in others_after), others_after  # none real-time any more
+    at_10_before, threads, changed, main_kept, others_after = json.loads(proc.stdout)
+    assert at_10_before >= 3 and changed == threads - 1  # Zenoh's threads and ours, all but the loop's
+    assert main_kept is True and others_after == [[os.SCHED_OTHER, 0, HELPER_NICE]]  # none real-time any more
+
+
+def _policies(pid: int) -> dict[int, tuple[int, int]]:
+    """``{thread id: (policy, priority)}`` of every thread of process ``pid``."""
+    out = {}
+    for tid in map(int, os.listdir(f"/proc/{pid}/task")):
+        try:
+            out[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+        except OSError:  # ended meanwhile
+            continue
+    return out
+
+
+def test_a_node_starts_up_at_the_normal_policy_and_its_loop_thread_goes_real_time_at_the_loop():
+    """``--loop-fifo-priority``: while the node builds and waits for its acknowledgement every
+    thread is at the normal policy (a start-up under SCHED_FIFO starved the recorder at a
+    session's start); once the loop runs, its thread alone is SCHED_FIFO at that priority."""
+    import zenoh
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except PermissionError:
+        pytest.skip("this system refuses SCHED_FIFO (CAP_SYS_NICE or 'ulimit -r' needed)")
+    endpoint = _free_endpoint()
+    proc = subprocess.Popen([sys.executable, "-m", "exograsp", "node", "hand", "--driver", "sim", "--wait-ack",
+                             "--listen", endpoint, "--loop-fifo-priority", "10"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        conf = zenoh.Config()
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        with zenoh.open(conf) as session:
+            announced = threading.Event()
+            sub = session.declare_subscriber(topics.READY, lambda sample: announced.set())
+            assert announced.wait(60), "no READY from the hand node"
+            waiting = _policies(proc.pid)  # built, announcing, not acknowledged: its loop has not started
+            ack = codec.json_payload({"ack": ["hand"]})
+            for _ in range(600):
+                session.put(topics.CONTROL, ack)
+                if select.select([proc.stdout], [], [], 0.1)[0]:
+                    break
+            assert '"ready"' in proc.stdout.readline()
+            t_end = time.monotonic() + 5.0
+            while _policies(proc.pid).get(proc.pid, (None,))[0] != os.SCHED_FIFO and time.monotonic() < t_end:
+                time.sleep(0.02)
+            looping = _policies(proc.pid)
+            sub.undeclare()
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert len(waiting) >= 3 and set(waiting.values()) == {(os.SCHED_OTHER, 0)}, waiting
+    assert looping[proc.pid] == (os.SCHED_FIFO, 10), looping
+    assert {p for tid, p in looping.items() if tid != proc.pid} == {(os.SCHED_OTHER, 0)}, looping
+    assert "cannot raise the priority" not in err and json.loads(out.strip().splitlines()[-1])["event"] == "stopped"

@@ -21,6 +21,7 @@ from exograsp.session import RealtimeSession
 from exograsp.sim_scenario import virtual_calibration
 from exograsp.spec_io import load_spec
 from hardware.clock import SimClock
+from recordings.mcap_writer import GAPS_METADATA
 from recordings.reader import Recording
 from recordings.recorder import new_session_id
 from teleop.bus import BusConfig, LocalBus, ZenohBus, codec, topics
@@ -154,6 +155,10 @@ def test_no_event_of_a_realtime_session_is_lost_at_start_up(tmp_path, calibratio
             recorded = {json.dumps({k: v for k, v in e.items() if k != "log_time_ns"}, sort_keys=True)
                         for e in rec.events()}
             episodes = rec.episodes()
+            # no stream fell silent while the session ran (the nodes' start-up under SCHED_FIFO
+            # starved the recorder for ~0.13 s, twice): only the silences after the nodes stop
+            inside = {k: [w for w in v if w[1] <= rec.end_ns] for k, v in rec.metadata_values(GAPS_METADATA).items()}
+        assert not any(inside.values()), (i, inside)
         missing = [e for e in seen if json.dumps(e, sort_keys=True) not in recorded]
         assert not missing, (i, missing)
         assert len(episodes) == len(starts) and [ep.label for ep in episodes] == [e["label"] for e in starts]
