@@ -303,9 +303,16 @@ def _info(args: argparse.Namespace) -> int:
                   f"{stats[topic].get('rejected', '-'):>9}")
         if not stats:
             print("  (no recorder_stats record: the recorder did not finish this file)")
+        quiet_at_end: dict[str, list[str]] = {}
         for topic, windows in rec.metadata_values(GAPS_METADATA).items():
-            spans = ", ".join(f"{(a - rec.start_ns) * 1e-9:.3f}-{(b - rec.start_ns) * 1e-9:.3f} s" for a, b in windows)
-            print(f"  gap: {_shown(topic)} silent {spans}")
+            inside = [(a, b) for a, b in windows if b <= rec.end_ns]  # after b the topic spoke again
+            spans = ", ".join(f"{(a - rec.start_ns) * 1e-9:.3f}-{(b - rec.start_ns) * 1e-9:.3f} s" for a, b in inside)
+            if inside:
+                print(f"  gap: {_shown(topic)} silent {spans}")
+            for a, _ in (w for w in windows if w[1] > rec.end_ns):  # silent until the recorder stopped
+                quiet_at_end.setdefault(f"{(a - rec.start_ns) * 1e-9:.2f}", []).append(_shown(topic))
+        for since, names in sorted(quiet_at_end.items(), key=lambda kv: float(kv[0])):
+            print(f"  quiet from {since} s until the recorder stopped: {', '.join(names)}")
         print("metadata:")
         for name, values in rec.metadata().items():
             if name not in (RECORDER_STATS_METADATA, GAPS_METADATA):

@@ -55,6 +55,36 @@ def test_a_node_silent_for_a_while_is_a_gap_in_the_recording_and_nothing_before_
     assert f"gap: {topics.HAND_JOINT_STATES} silent 1.000-2.005 s" in out, out
 
 
+
+def test_a_node_that_stops_before_the_recorder_is_quiet_at_the_end_not_a_gap(tmp_path, capsys):
+    """The hand node stops at 2.0 s, the rest at 3.0 s, the recorder 0.5 s later: `recordings
+    info` lists no gap (nothing fell silent and spoke again), and says from when each topic
+    was quiet until the recorder stopped."""
+    clock, source, sink = SimClock(), LocalBus(), LocalBus()
+    path = tmp_path / "q.mcap"
+    recorder = Recorder(sink, path, META, clock)
+    pubs: dict = {}
+    stopped = {"hand": False}
+
+    def relay(key: str, payload: bytes) -> None:
+        if not (stopped["hand"] and key.startswith("exograsp/hand/")):
+            (pubs.get(key) or pubs.setdefault(key, sink.publisher(key))).put(payload)
+
+    source.subscribe("exograsp/**", relay)
+    run_traffic(SessionTraffic(source, clock), 3.0, on_tick=lambda i: stopped.update(hand=i >= 400))  # ticks: 5 ms
+    clock.advance_s(0.5)
+    recorder.close()
+    assert main(["recordings", "info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "gap:" not in out, out
+    quiet = [ln.strip() for ln in out.splitlines() if ln.strip().startswith("quiet from")]
+    assert quiet[0].startswith("quiet from 2.00 s until the recorder stopped: ")
+    assert set(quiet[0].split(": ", 1)[1].split(", ")) == {topics.HAND_JOINT_STATES, topics.HAND_CHANNEL_STATES,
+                                                          topics.HAND_COMMANDS}
+    since = [float(ln.split()[2]) for ln in quiet[1:]]  # the others' last messages: 2.99 s (100 Hz), 3.00 s
+    assert since and all(2.98 <= t <= 3.0 for t in since), quiet
+    assert topics.EXO_JOINT_STATES in " ".join(quiet[1:])
+
 _FULL_DISK = textwrap.dedent("""
     import resource, signal, sys
     from hardware.clock import SimClock
