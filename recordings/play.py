@@ -11,7 +11,7 @@ view, the recorder or any bus tool then sees the session as it happened.
 
 Timing (docs/recordings.md, ``benchmarks/play_timing.py``): ``t0`` is taken once the first
 message is read; the file is read ahead of the clock only in the idle time before the next
-put (a chunk read takes ~1.5 ms); each put sleeps, then spins its last ``SPIN_S``; lossless
+put and not right after a put (``QUIET_S``); each put sleeps, then spins its last ``SPIN_S``; lossless
 publishers are batched, not express (``ZenohBus.publisher``); ``--fifo-priority`` plays under
 ``SCHED_FIFO``.
 """
@@ -35,10 +35,13 @@ from teleop.bus.transport import add_bus_arguments
 
 #: Scheduling constants [s]: spin the last ``SPIN_S`` before a put (a sleep wakes late by up to
 #: the timer slack, ~0.1 ms); read up to ``AHEAD_S`` of the file ahead of the clock, only while the
-#: next put is further away than the longest read yet (a chunk: ~1.5 ms) unless fewer than
-#: ``MIN_AHEAD_S`` are buffered; hold at most ``MAX_AHEAD`` messages; the GIL switch interval
-#: during play (CPython's 5 ms would let another thread of the process delay a put that long).
-SPIN_S, AHEAD_S, MIN_AHEAD_S, MAX_AHEAD, SWITCH_INTERVAL_S = 2e-4, 0.5, 5e-3, 20_000, 1e-4
+#: next put is further away than the longest read yet (a chunk: ~0.3-0.7 ms) unless fewer than
+#: ``MIN_AHEAD_S`` are buffered, and not in the first ``QUIET_S`` after a put (Zenoh's threads are
+#: then sending it: a chunk read right after a burst of puts delayed the burst's delivery by 1-2 ms,
+#: p99 of a play into ``exograsp record`` 1.44 -> 0.61 ms); hold at most ``MAX_AHEAD`` messages; the
+#: GIL switch interval during play (CPython's 5 ms would let another thread of the process delay a
+#: put that long).
+SPIN_S, AHEAD_S, MIN_AHEAD_S, QUIET_S, MAX_AHEAD, SWITCH_INTERVAL_S = 2e-4, 0.5, 5e-3, 1e-3, 20_000, 1e-4
 
 
 class _ReadAhead:
@@ -66,13 +69,24 @@ class _ReadAhead:
     def fill(self, elapsed_s: float, slack_until_s: float | None) -> None:
         """Read until ``AHEAD_S`` past ``elapsed_s`` (the pass's clock) is buffered; with
         ``slack_until_s`` (perf_counter time of the next put) stop while the next read could
-        overrun it, unless less than ``MIN_AHEAD_S`` is buffered."""
+        overrun it, unless less than ``MIN_AHEAD_S`` is buffered or only the next message is
+        (the pass would end with it)."""
         buf, clock = self.buf, time.perf_counter
         while not self.done and len(buf) < MAX_AHEAD and (not buf or buf[-1][0] < elapsed_s + AHEAD_S):
-            if (slack_until_s is not None and buf and buf[-1][0] >= elapsed_s + MIN_AHEAD_S
+            if (slack_until_s is not None and len(buf) > 1 and buf[-1][0] >= elapsed_s + MIN_AHEAD_S
                     and slack_until_s - clock() < max(5e-4, 1.5 * self.longest_read_s)):
                 return
             self._read_one()
+
+    def fill_before(self, t0_s: float, due_s: float, quiet_until_s: float) -> None:
+        """Read ahead before the put due at ``due_s`` (perf_counter; the pass began at ``t0_s``):
+        not before ``quiet_until_s`` (sleeping until then when the put comes later), and before
+        it only what keeps ``MIN_AHEAD_S`` (or one message past the next) buffered."""
+        clock = time.perf_counter
+        if clock() < quiet_until_s < due_s - SPIN_S:
+            time.sleep(max(0.0, quiet_until_s - clock()))
+        now = clock()
+        self.fill(now - t0_s, due_s if now >= quiet_until_s else now)
 
 
 def _real_time(priority: int):
@@ -130,12 +144,12 @@ def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics
             while True:
                 ahead = _ReadAhead(rec.raw_messages(list(topics) if topics else None), rate)
                 ahead.fill(0.0, None)  # the first AHEAD_S read before the clock starts
-                buf, t0, sent_before = ahead.buf, clock(), sent
+                buf, t0, sent_before, last_put = ahead.buf, clock(), sent, -QUIET_S
                 while buf:
                     offset_s, topic, data = buf[0]
                     due = t0 + offset_s
                     if not ahead.done:
-                        ahead.fill(clock() - t0, due)
+                        ahead.fill_before(t0, due, last_put + QUIET_S)
                     while (remaining := due - clock()) > 0:  # sleep, then spin the last SPIN_S
                         if remaining > SPIN_S:
                             time.sleep(remaining - SPIN_S)
@@ -143,6 +157,7 @@ def play(path: str | Path, bus, *, rate: float = 1.0, loop: bool = False, topics
                         return sent
                     buf.popleft()
                     puts[topic](data)
+                    last_put = clock()
                     sent += 1
                 if not loop or sent == sent_before:  # an empty selection does not spin forever
                     return sent

@@ -70,6 +70,64 @@ def test_play_rate_loop_and_topics_and_bad_input(tmp_path):
     assert main(["recordings", "play", str(tmp_path / "missing.mcap")]) == 1
 
 
+def test_a_slow_read_before_a_pause_in_the_file_does_not_end_the_play_early(tmp_path, monkeypatch):
+    """After one slow read (15 ms: a stalled disk or CPU) the player stops reading ahead while
+    the next put is closer than 1.5x that; a pause in the file (12 ms) then left only the next
+    message buffered, and the pass ended with it, the rest of the file unplayed."""
+    from hardware.clock import SimClock
+    from recordings.traffic import SessionTraffic, run_traffic
+
+    src, clock = tmp_path / "pause.mcap", SimClock()
+    with LocalBus() as bus:
+        recorder = Recorder(bus, src, META, clock)
+        traffic = SessionTraffic(bus, clock)
+        run_traffic(traffic, 0.8)  # longer than the player reads ahead (AHEAD_S)
+        clock.advance_s(0.012)  # nothing on the bus for 12 ms + a period
+        run_traffic(traffic, 0.1)
+        recorder.close()
+    with Recording(src) as rec:
+        total = sum(rec.message_counts.values())
+    slow = Recording.raw_messages
+
+    def slow_third(self, *args, **kwargs):
+        for i, message in enumerate(slow(self, *args, **kwargs)):
+            if i == 2:
+                time.sleep(0.015)
+            yield message
+
+    monkeypatch.setattr(Recording, "raw_messages", slow_third)
+    got = []
+    with LocalBus() as bus:
+        bus.subscribe("exograsp/**", lambda k, p: got.append(k))
+        assert play(src, bus) == len(got) == total
+
+
+def test_the_player_reads_ahead_only_once_its_last_put_had_time_to_go_out(tmp_path, monkeypatch):
+    """Zenoh sends a put on its own threads; a read right after a burst of puts delayed the
+    burst's delivery by 1-2 ms (benchmarks/play_timing.py). Reads start QUIET_S (1 ms) after
+    the last put, not between the puts of a burst nor right after it."""
+    from recordings.play import QUIET_S
+
+    src = tmp_path / "a.mcap"
+    record_lockstep(src, 1.5)  # bursts every 5 ms, longer than the read-ahead (0.5 s)
+    reads, puts, clock, plain = [], [], time.perf_counter, Recording.raw_messages
+
+    def timed(self, *args, **kwargs):
+        for message in plain(self, *args, **kwargs):
+            reads.append(clock())
+            yield message
+
+    monkeypatch.setattr(Recording, "raw_messages", timed)
+    with LocalBus() as bus:
+        bus.subscribe("exograsp/**", lambda k, p: puts.append(clock()))
+        assert play(src, bus) == len(puts)
+    reads, puts = np.array(reads), np.array(puts)
+    during = reads[reads > puts[0]]  # read while playing (the first AHEAD_S is read before)
+    since_put = during - puts[np.searchsorted(puts, during) - 1]
+    assert during.size > 1000
+    assert np.mean(since_put < 0.9 * QUIET_S) < 0.01, np.mean(since_put < 0.9 * QUIET_S)
+
+
 def test_played_topics_are_published_lossless_on_zenoh():
     """The loop topics' own QoS drops under congestion (best effort); what play declares is
     reliable with congestion block, batched, the topic's priority kept."""
