@@ -18,7 +18,9 @@ the file's first message. Cases:
   ``time.perf_counter_ns()`` per sample (no writer thread): the player and the transport alone.
 
 For the child-process cases the player also saves the time of each put, so its own schedule
-error (put time against due time, ``p_m - p_0 - (l_m - l_0)``) is given beside the arrival's.
+error (put time against due time, ``p_m - p_0 - (l_m - l_0)``) is given beside the arrival's,
+and their difference, the transit (``(a_m - p_m) - (a_0 - p_0)``: the time from put to arrival,
+against the first message's).
 Printed per case: p50/p99/max of ``|e|`` [ms] and the share over 1 ms, with the load average;
 ``--fifo 0,50`` runs every case with the player under the normal scheduler and under ``SCHED_FIFO`` 50
 (``recordings play --fifo-priority``), alternating. The receiving process runs at
@@ -177,8 +179,8 @@ def run_remote(path: Path, out: Path, receiver: str, fifo: int = 0, receiver_nic
         z = np.load(out / "sub.npz")
         arrivals = by_topic(z["keys"][z["key"]], z["t"])
     put_ns = np.load(puts)
-    return {"put": ((put_ns - put_ns[0]) - (log_ns - log_ns[0])) * 1e-6,
-            "arrival": errors_ms(topics, log_ns, arrivals)}
+    put_err, arrival_err = ((put_ns - put_ns[0]) - (log_ns - log_ns[0])) * 1e-6, errors_ms(topics, log_ns, arrivals)
+    return {"put": put_err, "arrival": arrival_err, "transit": arrival_err - put_err}
 
 
 def summary(err_ms: np.ndarray) -> str:

@@ -1,7 +1,10 @@
 """The recorder: every message under ``exograsp/**`` on a bus, bytes unchanged, into MCAP.
 
 Intake: on a ``ZenohBus`` samples wait in Zenoh's FIFO channel (``bus.fifo``) and a thread
-waits on it (without the GIL) and takes what came, stamping the receive time; on a ``LocalBus`` the callback
+waits on it (without the GIL) and takes what came, stamping the receive time: the time Zenoh
+took each sample in when the bus stamps arrivals (``ZenohBus(stamp_arrivals=True)``, as
+``exograsp record`` opens it; on the injected ``WallClock``: ``now - (unix_now - arrival)``),
+else when the intake took it (``intake_stamped`` counts those); on a ``LocalBus`` the callback
 stamps inside the put. Either appends ``(key, payload, t_ns)`` to a bounded deque (full:
 dropped, counted); a writer thread takes it in batches every ``POLL_S``, validates
 (``recordings.cdr_check``), writes and flushes: no Python per sample on Zenoh's threads, no
@@ -179,6 +182,8 @@ class Recorder:
         self._error: BaseException | None = None
         self._warned: Counter = Counter()
         self.gaps: dict[str, list[list[int]]] = {}  # topic -> [[from_ns, to_ns], ...]
+        #: messages stamped when the intake took them, not at their arrival in Zenoh (``ZenohFifo.take``)
+        self.intake_stamped = 0
 
         t0_ns = self._now_ns()
         session = {
@@ -237,12 +242,16 @@ class Recorder:
         counts. Ends when the subscription is closed and its channel empty. Apart from the
         writer: a stalled disk drops messages here, never holds up Zenoh's threads."""
         take, queue, capacity = self._fifo.take, self._queue, self._capacity
+        by_arrival, unix_ns = isinstance(self.clock, WallClock), time.time_ns
         try:
             while got := take(TAKE, wait=True):
-                t_ns = self._now_ns()
+                t_ns, now_unix_ns = self._now_ns(), unix_ns()
                 room = capacity - len(queue)
-                queue.extend([(key, payload, t_ns) for key, payload in got[:room]])
-                for key, _ in got[max(room, 0):]:
+                queue.extend([(key, payload, t_ns if arrived is None or not by_arrival
+                               else t_ns - max(0, now_unix_ns - arrived))
+                              for key, payload, arrived in got[:room]])
+                self.intake_stamped += sum(1 for *_, arrived in got[:room] if arrived is None or not by_arrival)
+                for key, *_ in got[max(room, 0):]:
                     self._topic(key).dropped += 1
         except BaseException as exc:
             log.exception("recorder intake thread failed")
@@ -380,6 +389,9 @@ class Recorder:
             self._writer.close()
         if self._error is not None:
             raise RecordingError(f"{self.path}: the recorder's writer failed: {self._error}") from self._error
+        if self.intake_stamped and getattr(self._subscription, "stamps_arrivals", False):
+            log.info("recorder: %d messages came stamped by their sender's Zenoh session: their log times are "
+                     "the intake's, not their arrival's", self.intake_stamped)
         return stats
 
     def __enter__(self) -> "Recorder":

@@ -417,3 +417,49 @@ def test_zenoh_intake_counts_drops_and_survives_the_bus_closing_first(tmp_path):
     with Recording(tmp_path / "d.mcap") as r:
         assert r.message_counts[topics.EVENTS] == c.written
         assert r.metadata_values("exograsp.recorder_stats")[topics.EVENTS]["dropped"] == c.dropped
+
+
+def test_on_zenoh_log_times_are_arrival_times_even_when_the_intake_is_late(tmp_path, monkeypatch):
+    """A recorder bus that stamps arrivals (``ZenohBus(stamp_arrivals=True)``, as ``exograsp
+    record`` opens it) dates each message when Zenoh took it in, not when the intake thread got
+    to it: with the intake held up for 0.2 s, 20 events put 5 ms apart keep their spacing (taken
+    late, they would share one stamp). A publisher whose session stamps its own puts keeps its
+    stamp; those messages fall back to the intake's time and are counted."""
+    from teleop.bus.transport import ZenohFifo
+
+    real_take, held = ZenohFifo.take, []
+
+    def late_take(self, limit, wait=False):
+        if not held:  # the intake's first look waits 0.2 s: every event then waits in Zenoh's channel
+            held.append(time.sleep(0.2))
+        return real_take(self, limit, wait)
+
+    monkeypatch.setattr(ZenohFifo, "take", late_take)
+    endpoint, path = f"tcp/127.0.0.1:{free_port()}", tmp_path / "t.mcap"
+    with ZenohBus(BusConfig(listen=(endpoint,)), stamp_arrivals=True) as rbus, \
+            ZenohBus(BusConfig(connect=(endpoint,))) as pbus, \
+            ZenohBus(BusConfig(connect=(endpoint,)), stamp_arrivals=True) as stamping:
+        time.sleep(0.5)  # the sessions meet
+        recorder = Recorder(rbus, path, META, WallClock())
+        pub, other = pbus.publisher(topics.EVENTS, lossless=True), stamping.publisher(topics.EVENTS, lossless=True)
+        put_ns = []
+        for i in range(20):
+            pub.put(codec.json_payload({"kind": "seq", "i": i}))
+            put_ns.append(time.perf_counter_ns())  # WallClock: the recorder's log times are perf_counter
+            time.sleep(0.005)
+        for i in range(5):
+            other.put(codec.json_payload({"kind": "stamped", "i": i}))
+        deadline = time.monotonic() + 5.0
+        while recorder.stats().get(topics.EVENTS, None) is None or recorder.stats()[topics.EVENTS].written < 25:
+            assert time.monotonic() < deadline, recorder.stats()
+            time.sleep(0.02)
+        recorder.close()
+    with Recording(path) as rec:
+        raws = list(rec.raw_messages([topics.EVENTS]))
+    seq = [(codec.json_from_payload(r.data), r.log_time_ns) for r in raws]
+    log_ns = np.array([t for e, t in seq if e["kind"] == "seq"])
+    assert [e["i"] for e, _ in seq if e["kind"] == "seq"] == list(range(20))
+    lag_ms = (log_ns - np.array(put_ns)) * 1e-6  # arrival after the put: loopback transit only
+    assert np.all(lag_ms > -0.5) and np.all(lag_ms < 5.0), lag_ms
+    assert np.median(np.diff(log_ns)) * 1e-6 == pytest.approx(5.0, abs=1.5)
+    assert held and recorder.intake_stamped == 5

@@ -83,8 +83,9 @@ class BusConfig:
                            f"'exograsp secure init {self.secure}'")
         return path
 
-    def zenoh_config(self, connect=None, listen=None):
-        """The ``zenoh.Config`` of these settings (``connect``/``listen`` override them)."""
+    def zenoh_config(self, connect=None, listen=None, stamp_arrivals: bool = False):
+        """The ``zenoh.Config`` of these settings (``connect``/``listen`` override them);
+        ``stamp_arrivals``: Zenoh's timestamping on (``ZenohBus``)."""
         import zenoh
 
         if self.secure:
@@ -96,12 +97,16 @@ class BusConfig:
             for key, endpoints in (("connect", connect or self.connect), ("listen", listen or self.listen)):
                 if endpoints:
                     conf.insert_json5(f"{key}/endpoints", json.dumps(list(endpoints)))
+            if stamp_arrivals:
+                conf.insert_json5("timestamping/enabled", "true")
             return conf
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
         conf.insert_json5("connect/endpoints", json.dumps(list(self.connect if connect is None else connect)))
         conf.insert_json5("listen/endpoints", json.dumps(list(self.listen if listen is None else listen)))
+        if stamp_arrivals:
+            conf.insert_json5("timestamping/enabled", "true")
         return conf
 
 
@@ -195,20 +200,27 @@ class ZenohMailbox:
 class ZenohFifo:
     """Every sample of a subscription, oldest first, waiting in Zenoh's FIFO channel until
     taken: no Python runs per sample on Zenoh's threads. When ``capacity`` samples wait, Zenoh's
-    network thread waits too: take them more often than that."""
+    network thread waits too: take them more often than that. ``zid``: the session's id when it
+    stamps arrivals (``ZenohBus(stamp_arrivals=True)``), else None."""
 
-    def __init__(self, subscriber, error) -> None:
-        self._sub, self._error = subscriber, error
+    def __init__(self, subscriber, error, zid: str | None = None) -> None:
+        self._sub, self._error, self._zid = subscriber, error, zid
+        self.stamps_arrivals = zid is not None
 
-    def take(self, limit: int, wait: bool = False) -> list[tuple[str, bytes]]:
-        """Up to ``limit`` waiting samples as ``(key, payload)``, oldest first; ``wait``: block
-        (the GIL released) until at least one came. [] when none waits, or when the subscription
-        or the bus is closed and nothing waits any more."""
-        out, channel = [], self._sub.handler  # (the handler's, not the subscriber's: close may run meanwhile)
+    def take(self, limit: int, wait: bool = False) -> list[tuple[str, bytes, int | None]]:
+        """Up to ``limit`` waiting samples as ``(key, payload, arrived_unix_ns)``, oldest first;
+        ``wait``: block (the GIL released) until at least one came. [] when none waits, or when
+        the subscription or the bus is closed and nothing waits any more. ``arrived_unix_ns``:
+        when this session's Zenoh took the sample in (its timestamp, Unix time, made in Zenoh's
+        network thread before any Python ran) — None unless this session stamps arrivals and
+        the sample came unstamped (a publisher or router that stamps keeps its own stamp)."""
+        out, channel, zid = [], self._sub.handler, self._zid  # (the handler's: close may run meanwhile)
         try:
             sample = channel.recv() if wait else channel.try_recv()
             while sample is not None:
-                out.append((str(sample.key_expr), sample.payload.to_bytes()))
+                stamp = sample.timestamp if zid is not None else None
+                arrived = stamp.get_time_as_ntp64().as_nanos() if stamp is not None and str(stamp.get_id()) == zid else None
+                out.append((str(sample.key_expr), sample.payload.to_bytes(), arrived))
                 sample = channel.try_recv() if len(out) < limit else None
         except self._error:  # closed: nothing more will come
             pass
@@ -219,28 +231,34 @@ class ZenohFifo:
 
 
 class ZenohBus(_BusBase):
-    """A Zenoh session (real time, across processes and machines)."""
+    """A Zenoh session (real time, across processes and machines). ``stamp_arrivals``: Zenoh
+    timestamps every sample this session receives unstamped as it takes it in (its network
+    thread, wall clock), which ``fifo`` hands out: the recorder's receive times no longer wait
+    for Python. Off by default: a stamping session also stamps what it publishes, and those
+    stamps would then stand for the publish time, not the receiver's."""
 
-    def __init__(self, config: BusConfig | None = None) -> None:
+    def __init__(self, config: BusConfig | None = None, *, stamp_arrivals: bool = False) -> None:
         import zenoh
 
         super().__init__()
         self.config = config or BusConfig()
+        self.stamp_arrivals = stamp_arrivals
         self._zenoh = zenoh
         self._session = self._open(self.config)
+        self._zid = str(self._session.info.zid()) if stamp_arrivals else None
         self._owned: list = []
 
     def _open(self, c: BusConfig):
-        z = self._zenoh
+        z, stamp = self._zenoh, self.stamp_arrivals
         try:
             if c.connect or c.listen or not c.rendezvous or c.secure:
-                return z.open(c.zenoh_config())
+                return z.open(c.zenoh_config(stamp_arrivals=stamp))
             try:  # rendezvous: be the first on the well-known port, or join who is
-                return z.open(c.zenoh_config(listen=[c.rendezvous]))
+                return z.open(c.zenoh_config(listen=[c.rendezvous], stamp_arrivals=stamp))
             except z.ZError:
                 host = c.rendezvous.rsplit(":", 1)[0]
                 log.info("%s is taken: connecting to it", c.rendezvous)
-                return z.open(c.zenoh_config(connect=[c.rendezvous], listen=[f"{host}:0"]))
+                return z.open(c.zenoh_config(connect=[c.rendezvous], listen=[f"{host}:0"], stamp_arrivals=stamp))
         except z.ZError as exc:
             hint = (" (a secured client needs its router, the teleop node, to be running)" if c.secure else "")
             raise BusError(f"cannot open the Zenoh session with {c}: {exc}; check the endpoints "
@@ -295,7 +313,7 @@ class ZenohBus(_BusBase):
         _check_capacity(capacity)
         try:
             box = ZenohFifo(self._session.declare_subscriber(key_expr, self._zenoh.handlers.FifoChannel(capacity)),
-                            self._zenoh.ZError)
+                            self._zenoh.ZError, self._zid)
         except self._zenoh.ZError as exc:
             raise BusError(f"cannot subscribe to {key_expr!r}: {exc}") from None
         self._owned.append(box)
