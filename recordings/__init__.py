@@ -6,7 +6,8 @@ from recordings.errors import OutputExistsError, RecordingError
 from recordings.export import ExportFilter, export
 from recordings.keys import KeyEvents, read_keys
 from recordings.reader import JointStateSeries, RawMessage, Recording
-from recordings.recorder import Recorder, RecorderConfig, TopicCounts, new_session_id
+from recordings.recorder import Recorder, TopicCounts, new_session_id
+from recordings.recorder_config import RecorderConfig
 from recordings.repair import RepairReport, repair
 
 __all__ = [
