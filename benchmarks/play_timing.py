@@ -46,7 +46,7 @@ from hardware.clock import SimClock
 from recordings.reader import Recording
 from recordings.recorder import Recorder
 from recordings.traffic import SessionTraffic, run_traffic
-from teleop.bus import LocalBus
+from teleop.bus import LocalBus, topics
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -170,7 +170,7 @@ def run_remote(path: Path, out: Path, receiver: str, fifo: int = 0, receiver_nic
     rec.wait(120)
     if player.returncode:
         raise SystemExit(player.stderr[-2000:])
-    topics, log_ns = source(path)
+    keys, log_ns = source(path)
     if receiver == "record":
         got_topics, got_ns = source(out / "played.mcap")
         (out / "played.mcap").unlink()
@@ -179,7 +179,10 @@ def run_remote(path: Path, out: Path, receiver: str, fifo: int = 0, receiver_nic
         z = np.load(out / "sub.npz")
         arrivals = by_topic(z["keys"][z["key"]], z["t"])
     put_ns = np.load(puts)
-    put_err, arrival_err = ((put_ns - put_ns[0]) - (log_ns - log_ns[0])) * 1e-6, errors_ms(topics, log_ns, arrivals)
+    # a fresh `exograsp record` announces itself on READY, which a played session file holds too
+    kept = np.array([k != topics.READY or receiver != "record" for k in keys])
+    keys, log_ns, put_ns = [k for k, keep in zip(keys, kept) if keep], log_ns[kept], put_ns[kept]
+    put_err, arrival_err = ((put_ns - put_ns[0]) - (log_ns - log_ns[0])) * 1e-6, errors_ms(keys, log_ns, arrivals)
     return {"put": put_err, "arrival": arrival_err, "transit": arrival_err - put_err}
 
 
