@@ -56,6 +56,8 @@ BATCH = 1024
 #: thread takes them, up to ``TAKE`` at a time.
 FIFO_CAPACITY = 65_536
 TAKE = 64
+#: Reads of the clock pair that turns Zenoh's arrival stamps into log times (``_clock_and_unix_ns``).
+PAIR_TRIES, PAIR_WIDTH_NS = 8, 20_000
 
 
 @dataclass
@@ -205,7 +207,7 @@ class Recorder:
         by_arrival, unix_ns = isinstance(self.clock, WallClock), time.time_ns
         try:
             while got := take(TAKE, wait=True):
-                t_ns, now_unix_ns = self._now_ns(), unix_ns()
+                t_ns, now_unix_ns = self._clock_and_unix_ns(unix_ns) if by_arrival else (self._now_ns(), 0)
                 room = capacity - len(queue)
                 queue.extend([(key, payload, t_ns if arrived is None or not by_arrival
                                else t_ns - max(0, now_unix_ns - arrived))
@@ -216,6 +218,20 @@ class Recorder:
         except BaseException as exc:
             log.exception("recorder intake thread failed")
             self._error = exc
+
+    def _clock_and_unix_ns(self, unix_ns) -> tuple[int, int]:
+        """The recorder's clock and Unix time at one instant [ns]: of up to ``PAIR_TRIES`` reads
+        clock, Unix time, clock, the narrowest (the first under ``PAIR_WIDTH_NS``), the clock at
+        its middle. A thread paused between two plain reads (the GIL handed to the writer, a
+        real-time loop taking the CPU) would date a whole batch's arrivals that much early."""
+        best = None
+        for _ in range(PAIR_TRIES):
+            a, u, b = self._now_ns(), unix_ns(), self._now_ns()
+            if best is None or b - a < best[0]:
+                best = (b - a, (a + b) // 2, u)
+            if b - a < PAIR_WIDTH_NS:
+                break
+        return best[1], best[2]
 
     def _topic(self, key: str) -> _Topic:
         with self._lock:

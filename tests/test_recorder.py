@@ -423,11 +423,20 @@ def test_on_zenoh_log_times_are_arrival_times_even_when_the_intake_is_late(tmp_p
     """A recorder bus that stamps arrivals (``ZenohBus(stamp_arrivals=True)``, as ``exograsp
     record`` opens it) dates each message when Zenoh took it in, not when the intake thread got
     to it: with the intake held up for 0.2 s, 20 events put 5 ms apart keep their spacing (taken
-    late, they would share one stamp). A publisher whose session stamps its own puts keeps its
+    late, they would share one stamp), and none is dated before its put although every other
+    Unix-time read comes 1 ms late. A publisher whose session stamps its own puts keeps its
     stamp; those messages fall back to the intake's time and are counted."""
     from teleop.bus.transport import ZenohFifo
 
-    real_take, held = ZenohFifo.take, []
+    real_take, held, real_unix_ns, calls = ZenohFifo.take, [], time.time_ns, [0]
+
+    def paused_unix_ns():  # every other read comes 1 ms late: the intake paused between its two clocks
+        calls[0] += 1
+        if calls[0] % 2:
+            time.sleep(0.001)
+        return real_unix_ns()
+
+    monkeypatch.setattr(time, "time_ns", paused_unix_ns)
 
     def late_take(self, limit, wait=False):
         if not held:  # the intake's first look waits 0.2 s: every event then waits in Zenoh's channel
@@ -444,8 +453,8 @@ def test_on_zenoh_log_times_are_arrival_times_even_when_the_intake_is_late(tmp_p
         pub, other = pbus.publisher(topics.EVENTS, lossless=True), stamping.publisher(topics.EVENTS, lossless=True)
         put_ns = []
         for i in range(20):
-            pub.put(codec.json_payload({"kind": "seq", "i": i}))
             put_ns.append(time.perf_counter_ns())  # WallClock: the recorder's log times are perf_counter
+            pub.put(codec.json_payload({"kind": "seq", "i": i}))
             time.sleep(0.005)
         for i in range(5):
             other.put(codec.json_payload({"kind": "stamped", "i": i}))
@@ -460,6 +469,6 @@ def test_on_zenoh_log_times_are_arrival_times_even_when_the_intake_is_late(tmp_p
     log_ns = np.array([t for e, t in seq if e["kind"] == "seq"])
     assert [e["i"] for e, _ in seq if e["kind"] == "seq"] == list(range(20))
     lag_ms = (log_ns - np.array(put_ns)) * 1e-6  # arrival after the put: loopback transit only
-    assert np.all(lag_ms > -0.5) and np.all(lag_ms < 5.0), lag_ms
+    assert np.all(lag_ms > 0.0) and np.all(lag_ms < 5.0), lag_ms  # never before its put
     assert np.median(np.diff(log_ns)) * 1e-6 == pytest.approx(5.0, abs=1.5)
     assert held and recorder.intake_stamped == 5
