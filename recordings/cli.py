@@ -189,7 +189,7 @@ def _record(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     sys.setswitchinterval(INTAKE_SWITCH_INTERVAL_S)
-    with ZenohBus(bus_config_from_args(args, identity="recorder")) as bus:
+    with ZenohBus(bus_config_from_args(args, identity="recorder"), stamp_arrivals=True) as bus:
         recorder = Recorder(bus, path, metadata, urdf=args.urdf, session_id=session_id,
                             config=config, force=args.force)
         # subscribed: say so on the bus until a session acknowledges it, with the nodes whose

@@ -2,9 +2,9 @@
 
 Intake: on a ``ZenohBus`` samples wait in Zenoh's FIFO channel (``bus.fifo``) and a thread
 waits on it (without the GIL) and takes what came, stamping the receive time: the time Zenoh
-took each sample in when the bus stamps arrivals (``ZenohBus(stamp_arrivals=True)``; not yet
-what ``exograsp record`` opens, see docs/recordings.md; on the injected ``WallClock``:
-``now - (unix_now - arrival)``),
+took each sample in when the bus stamps arrivals (``ZenohBus(stamp_arrivals=True)``, as
+``exograsp record`` opens it; on the injected ``WallClock``: ``now - (unix_now - arrival)``,
+``_clock_and_unix_ns``),
 else when the intake took it (``intake_stamped`` counts those); on a ``LocalBus`` the callback
 stamps inside the put. Either appends ``(key, payload, t_ns)`` to a bounded deque (full:
 dropped, counted); a writer thread takes it in batches every ``POLL_S``, validates

@@ -428,7 +428,7 @@ def test_on_zenoh_log_times_are_arrival_times_even_when_the_intake_is_late(tmp_p
     stamp; those messages fall back to the intake's time and are counted."""
     from teleop.bus.transport import ZenohFifo
 
-    real_take, held, real_unix_ns, calls = ZenohFifo.take, [], time.time_ns, [0]
+    real_take, held, real_unix_ns, calls, armed = ZenohFifo.take, [], time.time_ns, [0], False
 
     def paused_unix_ns():  # every other read comes 1 ms late: the intake paused between its two clocks
         calls[0] += 1
@@ -439,7 +439,7 @@ def test_on_zenoh_log_times_are_arrival_times_even_when_the_intake_is_late(tmp_p
     monkeypatch.setattr(time, "time_ns", paused_unix_ns)
 
     def late_take(self, limit, wait=False):
-        if not held:  # the intake's first look waits 0.2 s: every event then waits in Zenoh's channel
+        if armed and not held:  # the intake's next look waits 0.2 s: the events then wait in Zenoh's channel
             held.append(time.sleep(0.2))
         return real_take(self, limit, wait)
 
@@ -451,7 +451,8 @@ def test_on_zenoh_log_times_are_arrival_times_even_when_the_intake_is_late(tmp_p
         time.sleep(0.5)  # the sessions meet
         recorder = Recorder(rbus, path, META, WallClock())
         pub, other = pbus.publisher(topics.EVENTS, lossless=True), stamping.publisher(topics.EVENTS, lossless=True)
-        put_ns = []
+        time.sleep(0.5)  # the recorder's subscription reaches both publishers (else their first puts go nowhere)
+        put_ns, armed = [], True
         for i in range(20):
             put_ns.append(time.perf_counter_ns())  # WallClock: the recorder's log times are perf_counter
             pub.put(codec.json_payload({"kind": "seq", "i": i}))
