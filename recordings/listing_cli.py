@@ -63,9 +63,13 @@ def info(args: argparse.Namespace) -> int:
         for topic, n in rec.message_counts.items():
             c = stats.get(topic, {}) if isinstance(stats.get(topic), dict) else {}
             print(f"  {topic:<34} {rec.channels[topic]:<28}{n:9d}{c.get('dropped', '-'):>9}{c.get('rejected', '-'):>9}")
-        for topic in sorted(set(stats) - set(rec.message_counts) - {"stop_log_time_ns"}):
+        for topic in sorted(set(stats) - set(rec.message_counts) - {"stop_log_time_ns", "log_times"}):
             print(f"  {topic:<34} {'(nothing written)':<28}{0:9d}{stats[topic].get('dropped', '-'):>9}"
                   f"{stats[topic].get('rejected', '-'):>9}")
+        if isinstance(stats.get("log_times"), dict):
+            t = stats["log_times"]
+            print(f"  log times: {t.get('arrival', 0)} messages at their arrival in Zenoh, {t.get('intake', 0)} when "
+                  "the recorder's intake took them (stamped by their sender's session or a router, or not stamped)")
         if not stats:
             print("  (no recorder_stats record: the recorder did not finish this file)")
         quiet_at_end: dict[str, list[str]] = {}

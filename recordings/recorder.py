@@ -5,7 +5,8 @@ waits on it (without the GIL) and takes what came, stamping the receive time: th
 took each sample in when the bus stamps arrivals (``ZenohBus(stamp_arrivals=True)``, as
 ``exograsp record`` opens it; on the injected ``WallClock``: ``now - (unix_now - arrival)``,
 ``_clock_and_unix_ns``),
-else when the intake took it (``intake_stamped`` counts those); on a ``LocalBus`` the callback
+else when the intake took it (``arrival_stamped`` and ``intake_stamped`` count them, stored as
+``log_times`` in the ``recorder_stats`` record); on a ``LocalBus`` the callback
 stamps inside the put. Either appends ``(key, payload, t_ns)`` to a bounded deque (full:
 dropped, counted); a writer thread takes it in batches every ``POLL_S``, validates
 (``recordings.cdr_check``), writes and flushes: no Python per sample on Zenoh's threads, no
@@ -145,7 +146,7 @@ class Recorder:
         self._warned: Counter = Counter()
         self.gaps: dict[str, list[list[int]]] = {}  # topic -> [[from_ns, to_ns], ...]
         #: messages stamped when the intake took them, not at their arrival in Zenoh (``ZenohFifo.take``)
-        self.intake_stamped = 0
+        self.intake_stamped = self.arrival_stamped = 0
 
         t0_ns = self._now_ns()
         session = {
@@ -212,7 +213,9 @@ class Recorder:
                 queue.extend([(key, payload, t_ns if arrived is None or not by_arrival
                                else t_ns - max(0, now_unix_ns - arrived))
                               for key, payload, arrived in got[:room]])
-                self.intake_stamped += sum(1 for *_, arrived in got[:room] if arrived is None or not by_arrival)
+                at_intake = sum(1 for *_, arrived in got[:room] if arrived is None or not by_arrival)
+                self.intake_stamped += at_intake
+                self.arrival_stamped += len(got[:room]) - at_intake
                 for key, *_ in got[max(room, 0):]:
                     self._topic(key).dropped += 1
         except BaseException as exc:
@@ -358,7 +361,9 @@ class Recorder:
         try:
             if self._error is None:
                 stop_ns = self._now_ns()
+                log_times = {"log_times": {"arrival": self.arrival_stamped, "intake": self.intake_stamped}}
                 self._writer.add_metadata(RECORDER_STATS_METADATA, {"stop_log_time_ns": stop_ns,
+                                                                    **(log_times if hasattr(self, "_intake") else {}),
                                                                     **{k: vars(v) for k, v in stats.items()}})
                 self._writer.add_metadata(GAPS_METADATA, self.open_gaps(stop_ns))
         finally:

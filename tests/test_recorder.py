@@ -419,7 +419,7 @@ def test_zenoh_intake_counts_drops_and_survives_the_bus_closing_first(tmp_path):
         assert r.metadata_values("exograsp.recorder_stats")[topics.EVENTS]["dropped"] == c.dropped
 
 
-def test_on_zenoh_log_times_are_arrival_times_even_when_the_intake_is_late(tmp_path, monkeypatch):
+def test_on_zenoh_log_times_are_arrival_times_even_when_the_intake_is_late(tmp_path, monkeypatch, capsys):
     """A recorder bus that stamps arrivals (``ZenohBus(stamp_arrivals=True)``, as ``exograsp
     record`` opens it) dates each message when Zenoh took it in, not when the intake thread got
     to it: with the intake held up for 0.2 s, 20 events put 5 ms apart keep their spacing (taken
@@ -472,4 +472,16 @@ def test_on_zenoh_log_times_are_arrival_times_even_when_the_intake_is_late(tmp_p
     lag_ms = (log_ns - np.array(put_ns)) * 1e-6  # arrival after the put: loopback transit only
     assert np.all(lag_ms > 0.0) and np.all(lag_ms < 5.0), lag_ms  # never before its put
     assert np.median(np.diff(log_ns)) * 1e-6 == pytest.approx(5.0, abs=1.5)
-    assert held and recorder.intake_stamped == 5
+    assert held and recorder.intake_stamped == 5 and recorder.arrival_stamped == 20
+    assert rec_stats(path)["log_times"] == {"arrival": 20, "intake": 5}
+    from exograsp.cli import main
+
+    capsys.readouterr()
+    assert main(["recordings", "info", str(path)]) == 0
+    assert "log times: 20 messages at their arrival in Zenoh, 5 when the recorder's intake took them" in capsys.readouterr().out
+
+
+def rec_stats(path: Path) -> dict:
+    """The ``recorder_stats`` record of a recording."""
+    with Recording(path) as rec:
+        return rec.metadata_values("exograsp.recorder_stats")
