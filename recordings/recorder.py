@@ -145,8 +145,8 @@ class Recorder:
         self._error: BaseException | None = None
         self._warned: Counter = Counter()
         self.gaps: dict[str, list[list[int]]] = {}  # topic -> [[from_ns, to_ns], ...]
-        #: messages stamped when the intake took them, not at their arrival in Zenoh (``ZenohFifo.take``)
-        self.intake_stamped = self.arrival_stamped = 0
+        #: messages stamped at their arrival in Zenoh (``ZenohFifo.take``) / when the intake took them
+        self.arrival_stamped = self.intake_stamped = 0
 
         t0_ns = self._now_ns()
         session = {
@@ -210,12 +210,13 @@ class Recorder:
             while got := take(TAKE, wait=True):
                 t_ns, now_unix_ns = self._clock_and_unix_ns(unix_ns) if by_arrival else (self._now_ns(), 0)
                 room = capacity - len(queue)
-                queue.extend([(key, payload, t_ns if arrived is None or not by_arrival
-                               else t_ns - max(0, now_unix_ns - arrived))
-                              for key, payload, arrived in got[:room]])
-                at_intake = sum(1 for *_, arrived in got[:room] if arrived is None or not by_arrival)
-                self.intake_stamped += at_intake
-                self.arrival_stamped += len(got[:room]) - at_intake
+                for key, payload, arrived in got[:room]:
+                    if arrived is None or not by_arrival:
+                        queue.append((key, payload, t_ns))
+                        self.intake_stamped += 1
+                    else:
+                        queue.append((key, payload, t_ns - max(0, now_unix_ns - arrived)))
+                        self.arrival_stamped += 1
                 for key, *_ in got[max(room, 0):]:
                     self._topic(key).dropped += 1
         except BaseException as exc:
@@ -361,10 +362,10 @@ class Recorder:
         try:
             if self._error is None:
                 stop_ns = self._now_ns()
-                log_times = {"log_times": {"arrival": self.arrival_stamped, "intake": self.intake_stamped}}
-                self._writer.add_metadata(RECORDER_STATS_METADATA, {"stop_log_time_ns": stop_ns,
-                                                                    **(log_times if hasattr(self, "_intake") else {}),
-                                                                    **{k: vars(v) for k, v in stats.items()}})
+                log_times = {"arrival": self.arrival_stamped, "intake": self.intake_stamped}
+                self._writer.add_metadata(RECORDER_STATS_METADATA, {
+                    "stop_log_time_ns": stop_ns, **({"log_times": log_times} if hasattr(self, "_intake") else {}),
+                    **{k: vars(v) for k, v in stats.items()}})
                 self._writer.add_metadata(GAPS_METADATA, self.open_gaps(stop_ns))
         finally:
             self._writer.close()

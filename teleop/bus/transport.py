@@ -86,27 +86,32 @@ class BusConfig:
     def zenoh_config(self, connect=None, listen=None, stamp_arrivals: bool = False):
         """The ``zenoh.Config`` of these settings (``connect``/``listen`` override them);
         ``stamp_arrivals``: Zenoh's timestamping on (``ZenohBus``)."""
+        conf = self._secure_config(connect, listen) if self.secure else self._plain_config(connect, listen)
+        if stamp_arrivals:
+            conf.insert_json5("timestamping/enabled", "true")
+        return conf
+
+    def _secure_config(self, connect, listen):
         import zenoh
 
-        if self.secure:
-            path = self.secure_file()
-            try:
-                conf = zenoh.Config.from_file(str(path))
-            except zenoh.ZError as exc:
-                raise BusError(f"cannot load the secured configuration {path}: {exc}") from None
-            for key, endpoints in (("connect", connect or self.connect), ("listen", listen or self.listen)):
-                if endpoints:
-                    conf.insert_json5(f"{key}/endpoints", json.dumps(list(endpoints)))
-            if stamp_arrivals:
-                conf.insert_json5("timestamping/enabled", "true")
-            return conf
+        path = self.secure_file()
+        try:
+            conf = zenoh.Config.from_file(str(path))
+        except zenoh.ZError as exc:
+            raise BusError(f"cannot load the secured configuration {path}: {exc}") from None
+        for key, endpoints in (("connect", connect or self.connect), ("listen", listen or self.listen)):
+            if endpoints:
+                conf.insert_json5(f"{key}/endpoints", json.dumps(list(endpoints)))
+        return conf
+
+    def _plain_config(self, connect, listen):
+        import zenoh
+
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
         conf.insert_json5("connect/endpoints", json.dumps(list(self.connect if connect is None else connect)))
         conf.insert_json5("listen/endpoints", json.dumps(list(self.listen if listen is None else listen)))
-        if stamp_arrivals:
-            conf.insert_json5("timestamping/enabled", "true")
         return conf
 
 
